@@ -1,0 +1,27 @@
+"""lightproto: category-level object detection and 9D pose from one RGB image.
+
+The public API (shared/DESIGN.md): :func:`detect`, :class:`Detector`,
+:class:`Detection`, :class:`Camera`, :data:`CATEGORIES` and the error classes.
+Importing lightproto does not import torch; the detector loads it on first use.
+"""
+
+from __future__ import annotations
+
+from .errors import DataError, InputError, LightprotoError, ModelError
+from .types import CATEGORIES, SYMMETRIC_CATEGORIES, Camera, Correspondences, Detection, PoseHypothesis
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "CATEGORIES",
+    "SYMMETRIC_CATEGORIES",
+    "Camera",
+    "Correspondences",
+    "Detection",
+    "PoseHypothesis",
+    "LightprotoError",
+    "InputError",
+    "ModelError",
+    "DataError",
+    "__version__",
+]

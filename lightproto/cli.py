@@ -1,0 +1,83 @@
+"""The ``lightproto`` command: ``lightproto detect|synth|train|evaluate|bench ...``.
+
+Each subcommand lives in its own module of :mod:`lightproto.commands` and provides
+``HELP`` (one line), ``add_arguments(parser)`` and ``run(args) -> int``. Command modules
+import their heavy dependencies (torch, the detector) inside ``run`` so that
+``lightproto --help`` is instant.
+
+A :class:`~lightproto.errors.LightprotoError` becomes one line ``error: ...`` on
+stderr and exit code 2; a traceback means a bug.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+import sys
+from collections.abc import Sequence
+
+from . import __version__
+from .errors import LightprotoError
+
+__all__ = ["main", "build_parser", "COMMANDS"]
+
+#: Subcommand name -> module under lightproto.commands (present ones only are listed).
+COMMANDS: dict[str, str] = {
+    "solve": "lightproto.commands.solve",
+    "evaluate": "lightproto.commands.evaluate",
+    "synth": "lightproto.commands.synth",
+    "train": "lightproto.commands.train",
+    "detect": "lightproto.commands.detect",
+    "bench": "lightproto.commands.bench",
+}
+
+
+def _available_commands() -> dict[str, object]:
+    mods = {}
+    for name, path in COMMANDS.items():
+        try:
+            mods[name] = importlib.import_module(path)
+        except ModuleNotFoundError as exc:
+            if exc.name != path:  # a real missing dependency inside the module: surface it
+                raise
+    return mods
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser with every available subcommand."""
+    parser = argparse.ArgumentParser(
+        prog="lightproto",
+        description="Category-level object detection and 9D pose from one RGB image.",
+    )
+    parser.add_argument("--version", action="version", version=f"lightproto {__version__}")
+    parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output (-vv for debug)")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name, mod in _available_commands().items():
+        p = sub.add_parser(name, help=mod.HELP, description=mod.HELP)  # type: ignore[attr-defined]
+        mod.add_arguments(p)  # type: ignore[attr-defined]
+        p.set_defaults(_run=mod.run)  # type: ignore[attr-defined]
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the command line; returns the exit code (0 ok, 2 error)."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    level = logging.WARNING - 10 * min(args.verbose, 2)
+    logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
+    if not getattr(args, "command", None):
+        parser.print_help()
+        return 2
+    try:
+        return int(args._run(args) or 0)
+    except LightprotoError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("error: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

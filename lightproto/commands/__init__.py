@@ -1,0 +1,1 @@
+"""Subcommands of the ``lightproto`` command line, one module each (see :mod:`lightproto.cli`)."""
