@@ -1,0 +1,221 @@
+"""Dense matching of image features to prototype vertex features.
+
+For every feature cell the nearest vertex over all categories (cosine similarity of
+unit vectors, padded vertex slots masked out) gives a category, a vertex and a score
+(shared/PAPER_NOTES.md D.1). Cells pass when their foreground value exceeds ``t1`` (if
+the backend has a foreground head) and their best similarity exceeds ``t2``. The mean
+branch gives the correspondences for detection and the 6D pose; the instance branch is
+matched at the same cells, restricted to the vertices of the category the mean branch
+chose, and feeds the 9D refinement.
+
+Departure from the official code: the instance branch there takes its own argmax over
+all categories and never checks that it agrees with the detected category (PAPER_NOTES
+D.1, a noted quirk); here it is matched within the detected category, which also makes it
+cheaper. Matching is chunked over cells so memory stays bounded at any resolution.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from numpy.typing import NDArray
+
+from .errors import InputError, check_range
+from .types import F64, Correspondences
+
+__all__ = ["MatchOptions", "CategoryMatches", "match_features", "nearest_vertices"]
+
+
+@dataclass(frozen=True)
+class MatchOptions:
+    """Thresholds and chunking of dense matching.
+
+    Attributes:
+        fg_threshold: t1, foreground threshold on the [0, 1] foreground map
+            (paper 0.5; PAPER_NOTES D.1). Ignored for backends without a foreground head.
+        similarity_threshold: t2, minimum cosine similarity of the best vertex
+            (REAL275 config 0.7; 0.8 is the paper's optimum without a foreground head).
+        instance_similarity_threshold: t2 for the instance branch (same default).
+        chunk_cells: cells matched per matrix product; bounds memory to about
+            ``chunk_cells * C * V * 4`` bytes.
+    """
+
+    fg_threshold: float = 0.5
+    similarity_threshold: float = 0.7
+    instance_similarity_threshold: float = 0.7
+    chunk_cells: int = 4096
+
+    def __post_init__(self) -> None:
+        check_range("fg_threshold", self.fg_threshold, 0.0, 1.0)
+        check_range("similarity_threshold", self.similarity_threshold, -1.0, 1.0)
+        check_range("instance_similarity_threshold", self.instance_similarity_threshold, -1.0, 1.0)
+        check_range("chunk_cells", self.chunk_cells, 1, None, integer=True)
+
+
+@dataclass(frozen=True, eq=False)
+class CategoryMatches:
+    """The matched cells of one category, mean and instance branch row-aligned.
+
+    Attributes:
+        category_id: 0-based category.
+        points2d: (N, 2) float64 full-image pixels (u, v) of the cells.
+        cells: (N, 2) int64 feature-map cells (row, col).
+        points3d: (N, 3) float64 mean-branch prototype points (unit-diagonal frame).
+        vertex_ids: (N,) int64 mean-branch vertices.
+        scores: (N,) float64 mean-branch similarities.
+        points3d_instance: (N, 3) float64 instance-branch prototype points.
+        scores_instance: (N,) float64 instance-branch similarities.
+        instance_valid: (N,) bool, instance foreground and similarity tests passed.
+    """
+
+    category_id: int
+    points2d: F64
+    cells: NDArray[np.int64]
+    points3d: F64
+    vertex_ids: NDArray[np.int64]
+    scores: F64
+    points3d_instance: F64
+    scores_instance: F64
+    instance_valid: NDArray[np.bool_]
+
+    def __len__(self) -> int:
+        return int(self.points2d.shape[0])
+
+    def correspondences(self) -> Correspondences:
+        """The mean-branch matches as :class:`~lightproto.types.Correspondences`."""
+        return Correspondences(self.points2d, self.points3d, self.scores, self.vertex_ids, self.category_id)
+
+
+def nearest_vertices(
+    features: torch.Tensor,
+    vertex_features: torch.Tensor,
+    valid: torch.Tensor,
+    chunk_cells: int = 4096,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Best vertex over all categories for each feature row.
+
+    Args:
+        features: (P, D) float, unit-normalised rows.
+        vertex_features: (C, V, D) float, unit-normalised.
+        valid: (C, V) bool, False for padded slots.
+        chunk_cells: rows per matrix product.
+
+    Returns:
+        ``(score, category, vertex)``: (P,) float similarity, (P,) int64 category and
+        (P,) int64 vertex of the best valid slot.
+
+    Example:
+        >>> vf = torch.eye(3).reshape(1, 3, 3)
+        >>> s, c, v = nearest_vertices(torch.tensor([[0.0, 1.0, 0.0]]), vf, torch.ones(1, 3, dtype=torch.bool))
+        >>> float(s[0]), int(c[0]), int(v[0])
+        (1.0, 0, 1)
+    """
+    C, V, D = vertex_features.shape
+    flat = vertex_features.reshape(C * V, D).to(features.dtype)
+    penalty = torch.where(valid.reshape(-1), 0.0, float("-inf")).to(features.dtype)
+    P = features.shape[0]
+    best_score = torch.empty(P, dtype=features.dtype)
+    best_slot = torch.empty(P, dtype=torch.int64)
+    for start in range(0, P, chunk_cells):
+        sim = features[start : start + chunk_cells] @ flat.T + penalty
+        s, i = sim.max(dim=1)
+        best_score[start : start + chunk_cells] = s
+        best_slot[start : start + chunk_cells] = i
+    return best_score, best_slot // V, best_slot % V
+
+
+def _as_chw(x: torch.Tensor, name: str) -> torch.Tensor:
+    if not isinstance(x, torch.Tensor) or x.ndim != 3:
+        raise InputError(f"{name} must be a (D, h, w) tensor, got {type(x).__name__} of shape {getattr(x, 'shape', None)}")
+    return x
+
+
+def match_features(
+    mean: torch.Tensor,
+    instance: torch.Tensor,
+    fg_mean: torch.Tensor | None,
+    fg_instance: torch.Tensor | None,
+    vertex_features: torch.Tensor,
+    valid: torch.Tensor,
+    vertices: torch.Tensor,
+    pixels: F64,
+    options: MatchOptions | None = None,
+    categories: list[int] | None = None,
+) -> list[CategoryMatches]:
+    """Match one image's feature maps to the prototype bank.
+
+    Args:
+        mean: (D, h, w) unit-normalised mean-branch features.
+        instance: (D, h, w) unit-normalised instance-branch features.
+        fg_mean: (h, w) foreground in [0, 1], or None (no foreground head: t2 alone).
+        fg_instance: (h, w) foreground in [0, 1], or None.
+        vertex_features: (C, V, D) unit-normalised vertex features.
+        valid: (C, V) bool, False for padded slots.
+        vertices: (C, V, 3) prototype vertices, unit-diagonal object frame.
+        pixels: (h, w, 2) float64 full-image pixel (u, v) of each cell centre.
+        options: thresholds; defaults to :class:`MatchOptions`.
+        categories: 0-based categories to report (all when None). Matching still runs
+            over all categories, so a cell closest to another category is not forced
+            onto one of these.
+
+    Returns:
+        One :class:`CategoryMatches` per category with at least one matched cell, in
+        category order.
+    """
+    opts = options or MatchOptions()
+    mean = _as_chw(mean, "mean")
+    instance = _as_chw(instance, "instance")
+    D, h, w = mean.shape
+    if tuple(instance.shape) != (D, h, w):
+        raise InputError(f"instance must have shape {(D, h, w)}, got {tuple(instance.shape)}")
+    if vertex_features.ndim != 3 or vertex_features.shape[2] != D:
+        raise InputError(f"vertex_features must be (C, V, {D}), got {tuple(vertex_features.shape)}")
+    C, V, _ = vertex_features.shape
+    if tuple(valid.shape) != (C, V) or tuple(vertices.shape) != (C, V, 3):
+        raise InputError(f"valid must be {(C, V)} and vertices {(C, V, 3)}, got {tuple(valid.shape)}, {tuple(vertices.shape)}")
+    pix = np.asarray(pixels, dtype=np.float64)
+    if pix.shape != (h, w, 2):
+        raise InputError(f"pixels must be {(h, w, 2)}, got {pix.shape}")
+
+    cand = torch.ones(h * w, dtype=torch.bool)
+    if fg_mean is not None:
+        cand &= fg_mean.reshape(-1) > opts.fg_threshold
+    idx = torch.nonzero(cand).reshape(-1)
+    if idx.numel() == 0:
+        return []
+    feats_m = mean.reshape(D, -1)[:, idx].T.contiguous()
+    score, cat, vert = nearest_vertices(feats_m, vertex_features, valid, opts.chunk_cells)
+    keep = score > opts.similarity_threshold
+    idx, score, cat, vert = idx[keep], score[keep], cat[keep], vert[keep]
+    if idx.numel() == 0:
+        return []
+
+    feats_i = instance.reshape(D, -1)[:, idx].T.contiguous()
+    inst_ok = torch.ones(idx.numel(), dtype=torch.bool)
+    if fg_instance is not None:
+        inst_ok &= fg_instance.reshape(-1)[idx] > opts.fg_threshold
+    wanted = set(range(C)) if categories is None else set(categories)
+    flat_pix = pix.reshape(-1, 2)
+    out: list[CategoryMatches] = []
+    for c in sorted(int(x) for x in torch.unique(cat).tolist()):
+        if c not in wanted:
+            continue
+        sel = torch.nonzero(cat == c).reshape(-1)
+        s_i, _, v_i = nearest_vertices(feats_i[sel], vertex_features[c : c + 1], valid[c : c + 1], opts.chunk_cells)
+        cells_flat = idx[sel].numpy()
+        out.append(
+            CategoryMatches(
+                category_id=c,
+                points2d=flat_pix[cells_flat],
+                cells=np.stack([cells_flat // w, cells_flat % w], axis=1).astype(np.int64),
+                points3d=vertices[c, vert[sel]].double().numpy(),
+                vertex_ids=vert[sel].numpy().astype(np.int64),
+                scores=score[sel].double().numpy(),
+                points3d_instance=vertices[c, v_i].double().numpy(),
+                scores_instance=s_i.double().numpy(),
+                instance_valid=(inst_ok[sel] & (s_i > opts.instance_similarity_threshold)).numpy(),
+            )
+        )
+    return out

@@ -1,0 +1,89 @@
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from lightproto.errors import InputError
+from lightproto.geometry import cell_centers
+from lightproto.matching import MatchOptions, match_features, nearest_vertices
+
+
+def _unit(x: torch.Tensor, dim: int = -1) -> torch.Tensor:
+    return x / x.norm(dim=dim, keepdim=True)
+
+
+def _bank(rng: np.random.Generator, C: int = 3, V: int = 20, D: int = 16):
+    vf = _unit(torch.from_numpy(rng.normal(size=(C, V, D))).float())
+    valid = torch.ones(C, V, dtype=torch.bool)
+    valid[0, 15:] = False  # padded slots of category 0
+    verts = torch.from_numpy(rng.uniform(-0.5, 0.5, size=(C, V, 3))).float()
+    return vf, valid, verts
+
+
+def test_nearest_vertices_matches_brute_force_and_masks_padding():
+    rng = np.random.default_rng(0)
+    vf, valid, _ = _bank(rng)
+    feats = _unit(torch.from_numpy(rng.normal(size=(300, 16))).float())
+    # Make some rows identical to a padded slot: they must not match it.
+    feats[:5] = vf[0, 17]
+    s, c, v = nearest_vertices(feats, vf, valid, chunk_cells=64)
+    for p in range(feats.shape[0]):  # Python double loop reference
+        best = (-np.inf, -1, -1)
+        for ci in range(vf.shape[0]):
+            for vi in range(vf.shape[1]):
+                if valid[ci, vi]:
+                    sim = float(feats[p] @ vf[ci, vi])
+                    if sim > best[0]:
+                        best = (sim, ci, vi)
+        assert (int(c[p]), int(v[p])) == best[1:]
+        assert float(s[p]) == pytest.approx(best[0], abs=1e-5)
+    assert not ((c[:5] == 0) & (v[:5] >= 15)).any()
+
+
+def test_match_features_thresholds_and_alignment():
+    rng = np.random.default_rng(1)
+    vf, valid, verts = _bank(rng)
+    h, w, D = 6, 8, 16
+    truth_c = rng.integers(0, 3, size=(h, w))
+    truth_v = rng.integers(0, 15, size=(h, w))
+    mean = vf[truth_c, truth_v].permute(2, 0, 1).contiguous()  # exact matches
+    inst = vf[truth_c, (truth_v + 1) % 15].permute(2, 0, 1).contiguous()
+    fg = torch.zeros(h, w)
+    fg[:, : w // 2] = 0.9
+    pix = cell_centers(h, w, 4)
+    out = match_features(mean, inst, fg, fg, vf, valid, verts, pix, MatchOptions(chunk_cells=7))
+    total = sum(len(m) for m in out)
+    assert total == h * (w // 2)  # background half rejected by t1
+    for m in out:
+        r, cc = m.cells[:, 0], m.cells[:, 1]
+        assert (truth_c[r, cc] == m.category_id).all()
+        np.testing.assert_array_equal(m.vertex_ids, truth_v[r, cc])
+        np.testing.assert_allclose(m.points2d, pix[r, cc])
+        np.testing.assert_allclose(m.points3d, verts[m.category_id, truth_v[r, cc]].double().numpy())
+        np.testing.assert_allclose(
+            m.points3d_instance, verts[m.category_id, (truth_v[r, cc] + 1) % 15].double().numpy()
+        )
+        assert m.instance_valid.all()
+        assert len(m.correspondences()) == len(m)
+
+
+def test_match_features_similarity_threshold_and_no_fg():
+    rng = np.random.default_rng(2)
+    vf, valid, verts = _bank(rng)
+    h, w = 4, 4
+    noise = _unit(torch.from_numpy(rng.normal(size=(16, h, w))).float(), dim=0)
+    out = match_features(noise, noise, None, None, vf, valid, verts, cell_centers(h, w, 1),
+                         MatchOptions(similarity_threshold=0.99))
+    assert out == []
+
+
+def test_match_features_rejects_bad_shapes():
+    rng = np.random.default_rng(3)
+    vf, valid, verts = _bank(rng)
+    with pytest.raises(InputError, match="mean"):
+        match_features(torch.zeros(16, 4), torch.zeros(16, 4), None, None, vf, valid, verts, np.zeros((4, 4, 2)))
+    with pytest.raises(InputError, match="pixels"):
+        match_features(torch.zeros(16, 4, 4), torch.zeros(16, 4, 4), None, None, vf, valid, verts, np.zeros((3, 4, 2)))
+    with pytest.raises(InputError, match="fg_threshold"):
+        MatchOptions(fg_threshold=2.0)
