@@ -228,7 +228,7 @@ def encode_nocs(nocs: ArrayLike) -> NDArray[np.uint8]:
     a = np.asarray(nocs, dtype=np.float64)
     if a.ndim != 3 or a.shape[2] != 3:
         raise InputError(f"nocs must be (H, W, 3) float object coordinates, got {describe(nocs)}")
-    bg = np.isnan(a).any(axis=2)
+    bg = np.asarray(np.isnan(a).any(axis=2))
     v = np.where(bg[..., None], 0.0, a)
     if not np.isfinite(v).all():
         raise InputError("nocs must be finite or NaN (background), got inf")
@@ -897,10 +897,11 @@ class NOCSDataset:
     Raises:
         InputError: for a missing root, an unknown split or a bad camera.
 
-    Example:
-        >>> ds = NOCSDataset(root, split="real_test")          # doctest: +SKIP
-        >>> sample = ds[0]; sample.image.shape, sample.camera.fx  # doctest: +SKIP
-        ((480, 640, 3), 591.0125)
+    Usage (on a REAL275 copy; the tests build small folders with :func:`write_sample`)::
+
+        ds = NOCSDataset("/data/NOCS", split="real_test")   # reads real_test_list.txt only
+        sample = ds[0]              # NOCSSample: image (480, 640, 3), camera fx 591.0125, ...
+        for sample in ds: ...
     """
 
     def __init__(

@@ -1,0 +1,1 @@
+"""Tests of lightproto.data (a package so its helper module `fixtures` has a unique name)."""
