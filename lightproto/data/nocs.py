@@ -685,8 +685,11 @@ def _read_label(path: Path) -> dict[str, Any]:
         raise DataError(f"{path}: key 'class_ids' must be a 1D list of ids, got {describe(label['class_ids'])}")
     cls = _label_array(label, "class_ids", (len(label["class_ids"]),), path, np.float64)
     n = len(cls)
-    if n and (cls.min() < 1 or not np.all(cls == np.round(cls))):
-        raise DataError(f"{path}: key 'class_ids' must be 1-based integer category ids, got {cls.tolist()}")
+    if n and (cls.min() < 1 or cls.max() > len(CATEGORIES) or not np.all(cls == np.round(cls))):
+        raise DataError(
+            f"{path}: key 'class_ids' must be 1-based integer category ids in [1, {len(CATEGORIES)}], "
+            f"got {cls.tolist()}"
+        )
     inst = _label_array(label, "instance_ids", (n,), path, np.float64)
     if n and (inst.min() < 0 or inst.max() >= BACKGROUND_ID or not np.all(inst == np.round(inst))):
         raise DataError(f"{path}: key 'instance_ids' must be integers in [0, 254], got {inst.tolist()}")

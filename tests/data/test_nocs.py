@@ -460,6 +460,8 @@ def test_malformed_meta_line_raises(tmp_path):
         (lambda lb: lb.update(rotations=np.zeros((2, 3, 3))), "'rotations' must have shape"),
         (lambda lb: lb.update(translations=np.full((3, 3), np.nan)), "'translations' holds NaN"),
         (lambda lb: lb.update(class_ids=np.array([0, 1, 2])), "'class_ids' must be 1-based"),
+        (lambda lb: lb.update(class_ids=np.array([1, 7, 2])), "'class_ids' must be 1-based"),
+        (lambda lb: lb.update(class_ids=[1.5, 1, 2]), "'class_ids' must be 1-based"),
         (lambda lb: lb.update(class_ids=7), "'class_ids' must be a 1D"),
         (lambda lb: lb.update(instance_ids=[1, 1, 5]), "'instance_ids' must be distinct"),
         (lambda lb: lb.update(model_list=["a"]), "'model_list'"),
