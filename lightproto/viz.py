@@ -178,6 +178,9 @@ def _as_detections(detections: Any) -> list[Detection]:
     for i, d in enumerate(out):
         if not isinstance(d, Detection):
             raise InputError(f"detections[{i}] must be a Detection, got {describe(d)}")
+        pose = np.concatenate([np.ravel(d.rotation), np.ravel(d.translation), np.ravel(d.size)])
+        if pose.shape != (15,) or not np.isfinite(pose).all():
+            raise InputError(f"detections[{i}] must have a finite (3, 3) rotation, (3,) translation and size")
     return out
 
 

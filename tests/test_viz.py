@@ -157,6 +157,9 @@ def test_draw_detections_validation():
         draw_detections(black().astype(np.float32), [det], CAM)
     with pytest.raises(InputError, match=r"detections\[1\] must be a Detection"):
         draw_detections(black(), [det, "mug"], CAM)
+    bad = make_det([0.2, 0.2, 0.2], [0.0, 0.0, np.nan])
+    with pytest.raises(InputError, match=r"detections\[0\] must have a finite"):
+        draw_detections(black(), [bad], CAM)
     with pytest.raises(InputError, match="detections must be a list"):
         draw_detections(black(), 3, CAM)
     with pytest.raises(InputError, match="camera"):
