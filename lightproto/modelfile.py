@@ -42,6 +42,8 @@ def _to_storable(x: Any) -> Any:
         return torch.from_numpy(np.ascontiguousarray(x))
     if isinstance(x, np.generic):
         return x.item()
+    if isinstance(x, str):
+        return str(x)  # plain str: subclasses (e.g. torch's TorchVersion) are refused by weights_only loading
     if isinstance(x, dict):
         return {str(k): _to_storable(v) for k, v in x.items()}
     if isinstance(x, (list, tuple)):
