@@ -1,0 +1,190 @@
+"""``conv``: a small fully-convolutional encoder-decoder that trains from scratch on a CPU.
+
+Architecture (ResNet-style basic blocks, an FPN top-down path, two feature heads and
+two foreground heads):
+
+* **stem**: an overlapping patchify ``Conv8x8/4`` (padding 2) -> norm -> ReLU, stride 4;
+* **stages** at strides 4, 8, 16, 32: each after the first starts with a ``Conv2x2/2``
+  patch merge (-> norm -> ReLU); then ``depths[k]`` basic blocks (two ``Conv3x3`` + norm,
+  residual, the second norm's scale zero-initialised so that every block starts as the
+  identity);
+* **FPN**: ``1x1`` laterals to ``fpn_dim``, top-down ``x2`` bilinear upsampling + add, down to
+  ``output_stride`` (4 or 8);
+* **heads**, per branch (mean, instance): ``Conv3x3(fpn_dim -> head_dim)`` -> norm -> ReLU ->
+  ``1x1`` to D (unit-normalised per cell) and ``1x1`` to one foreground logit (sigmoid;
+  bias initialised to a 10 % foreground prior).
+
+Cell alignment: the strided kernels are even and centred on their cell (the 8x8/4 stem
+with padding 2 covers pixels ``4i - 2 .. 4i + 5``, centre ``4i + 1.5``; a 2x2/2 merge covers
+cells ``2i, 2i + 1``, centre ``2i + 0.5``),
+3x3 convs are symmetric and the x2 upsampling is bilinear with ``align_corners=False``,
+so cell (i, j) of the stride-s output is centred on input pixel ``s*j + (s-1)/2``
+exactly (up to the zero padding at the image border). ``input_size`` must be divisible by 32.
+
+Norm: ``"group"`` (GroupNorm, batch-size independent, the default) or ``"batch"``
+(BatchNorm, slightly faster at inference).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from ..errors import InputError, check_range
+from ..types import FeatureMaps
+from .base import IMAGENET_MEAN, IMAGENET_STD, FeatureBackend, check_choice, check_size, normalize_features, seeded
+
+__all__ = ["ConvOptions", "ConvBackend"]
+
+_FG_PRIOR = 0.1  # initial foreground probability of the fg heads (logit bias -2.197)
+
+
+@dataclass(frozen=True)
+class ConvOptions:
+    """Configuration of the ``conv`` backend (defaults: the ``small`` preset).
+
+    Attributes:
+        input_size: (H, W) pixels, both divisible by 32.
+        widths: channels of the stages at strides 4, 8, 16, 32.
+        depths: basic blocks per stage (after its patch merge).
+        fpn_dim: channels of the FPN path.
+        head_dim: channels of each head's 3x3 conv.
+        feature_dim: D of the mean and instance maps.
+        output_stride: 4 or 8.
+        norm: "group" or "batch".
+        seed: seed of the parameter initialisation.
+    """
+
+    input_size: tuple[int, int] = (480, 640)
+    widths: tuple[int, int, int, int] = (32, 64, 128, 192)
+    depths: tuple[int, int, int, int] = (1, 2, 2, 2)
+    fpn_dim: int = 64
+    head_dim: int = 48
+    feature_dim: int = 64
+    output_stride: int = 4
+    norm: str = "group"
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        check_size("input_size", self.input_size)
+        if self.input_size[0] % 32 or self.input_size[1] % 32:
+            raise InputError(f"input_size must be divisible by 32, got {tuple(self.input_size)}")
+        for name in ("fpn_dim", "head_dim", "feature_dim"):
+            check_range(name, getattr(self, name), 1, None, integer=True)
+        for name, low in (("widths", 1), ("depths", 0)):
+            v = getattr(self, name)
+            if len(v) != 4 or any(isinstance(e, bool) or not isinstance(e, int) or e < low for e in v):
+                raise InputError(f"{name} must be 4 integers >= {low}, got {list(v)}")
+        check_choice("output_stride", self.output_stride, (4, 8))
+        check_choice("norm", self.norm, ("group", "batch"))
+        check_range("seed", self.seed, 0, None, integer=True)
+
+
+def _norm(kind: str, c: int) -> nn.Module:
+    return nn.GroupNorm(math.gcd(c, 8), c) if kind == "group" else nn.BatchNorm2d(c)
+
+
+def _conv_norm_relu(cin: int, cout: int, k: int, s: int, p: int, norm: str) -> nn.Sequential:
+    return nn.Sequential(nn.Conv2d(cin, cout, k, s, p, bias=False), _norm(norm, cout), nn.ReLU(inplace=True))
+
+
+class BasicBlock(nn.Module):
+    """``relu(x + norm(conv3x3(relu(norm(conv3x3(x))))))``; the last norm's scale starts at 0."""
+
+    def __init__(self, c: int, norm: str) -> None:
+        super().__init__()
+        self.conv1 = nn.Conv2d(c, c, 3, 1, 1, bias=False)
+        self.norm1 = _norm(norm, c)
+        self.conv2 = nn.Conv2d(c, c, 3, 1, 1, bias=False)
+        self.norm2 = _norm(norm, c)
+        nn.init.zeros_(self.norm2.weight)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        y = F.relu(self.norm1(self.conv1(x)), inplace=True)
+        return F.relu(x + self.norm2(self.conv2(y)), inplace=True)
+
+
+class _Head(nn.Module):
+    def __init__(self, cin: int, c: int, d: int, norm: str) -> None:
+        super().__init__()
+        self.conv = _conv_norm_relu(cin, c, 3, 1, 1, norm)
+        self.features = nn.Conv2d(c, d, 1)
+        self.foreground = nn.Conv2d(c, 1, 1)
+        nn.init.normal_(self.foreground.weight, std=0.01)
+        nn.init.constant_(self.foreground.bias, -math.log((1 - _FG_PRIOR) / _FG_PRIOR))
+
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        h = self.conv(x)
+        return self.features(h), torch.sigmoid(self.foreground(h))[:, 0]
+
+
+class ConvBackend(FeatureBackend):
+    """A ResNet/FPN-style CNN with mean, instance and two foreground heads (stride 4 or 8).
+
+    Presets: ``tiny`` (widths 16-128, ~0.6 M parameters), ``small`` (the default,
+    24/32-192, ~1.9 M), ``base`` (32/48-384, ~7 M); all at 480 x 640, stride 4, D = 64.
+
+    Example:
+        >>> import numpy as np
+        >>> b = ConvBackend.from_config({"preset": "tiny", "input_size": [64, 96]}).eval()
+        >>> fm = b(np.zeros((2, 64, 96, 3), np.uint8))
+        >>> tuple(fm.mean.shape), tuple(fm.fg_instance.shape), fm.stride
+        ((2, 64, 16, 24), (2, 16, 24), 4)
+    """
+
+    name = "conv"
+    options_class = ConvOptions
+    default_preset = "small"
+    presets = {
+        "tiny": dict(widths=(24, 48, 96, 160), depths=(1, 1, 2, 1), fpn_dim=48, head_dim=48),
+        "small": {},
+        "base": dict(widths=(48, 96, 192, 384), depths=(2, 2, 3, 2), fpn_dim=96, head_dim=96),
+    }
+
+    def __init__(self, options: ConvOptions, preset: str | None = None) -> None:
+        super().__init__(options, preset)
+        o = options
+        n = o.norm
+        with seeded(o.seed):
+            self.stem = _conv_norm_relu(3, o.widths[0], 8, 4, 2, n)
+            stages = []
+            cin = o.widths[0]
+            for k, (c, d) in enumerate(zip(o.widths, o.depths, strict=True)):
+                merge = [] if k == 0 else [_conv_norm_relu(cin, c, 2, 2, 0, n)]
+                stages.append(nn.Sequential(*merge, *[BasicBlock(c, n) for _ in range(d)]))
+                cin = c
+            self.stages = nn.ModuleList(stages)
+            n_lat = 4 if o.output_stride == 4 else 3
+            self.laterals = nn.ModuleList([nn.Conv2d(c, o.fpn_dim, 1) for c in o.widths[-n_lat:]])
+            self.head_mean = _Head(o.fpn_dim, o.head_dim, o.feature_dim, n)
+            self.head_instance = _Head(o.fpn_dim, o.head_dim, o.feature_dim, n)
+            for m in self.modules():
+                if isinstance(m, nn.Conv2d) and m not in (self.head_mean.foreground, self.head_instance.foreground):
+                    nn.init.kaiming_normal_(m.weight, mode="fan_out", nonlinearity="relu")
+                    if m.bias is not None:
+                        nn.init.zeros_(m.bias)
+        self.register_buffer("pixel_mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False)
+        self.register_buffer("pixel_std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
+        self.stride = o.output_stride
+        self.feature_dim = o.feature_dim
+        self.has_foreground = True
+
+    def forward_preprocessed(self, x: torch.Tensor) -> FeatureMaps:
+        """Feature maps of (B, 3, H, W) float RGB in [0, 1] at ``input_size``."""
+        self._check_input(x)
+        y = self.stem((x - self.pixel_mean) / self.pixel_std)
+        feats = []
+        for stage in self.stages:
+            y = stage(y)
+            feats.append(y)
+        feats = feats[-len(self.laterals) :]
+        p = self.laterals[-1](feats[-1])
+        for lat, f in zip(reversed(self.laterals[:-1]), reversed(feats[:-1]), strict=True):
+            p = lat(f) + F.interpolate(p, scale_factor=2.0, mode="bilinear", align_corners=False)
+        f_m, fg_m = self.head_mean(p)
+        f_i, fg_i = self.head_instance(p)
+        return FeatureMaps(normalize_features(f_m), normalize_features(f_i), fg_m, fg_i, self.stride)
