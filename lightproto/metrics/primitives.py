@@ -45,6 +45,8 @@ ROTATION_SYMMETRY_MODES = ("none", "y", "flip")
 
 _FLIP = np.array([-1.0, 1.0, -1.0])
 
+_SWEEP_CHUNK = 32768  # pairs per batch of the symmetric IoU sweep (about 50 MB of intermediates)
+
 
 # --------------------------------------------------------------------------------------------- guards
 def _as_rts(x: ArrayLike, name: str) -> tuple[F64, bool]:
@@ -149,22 +151,15 @@ def _normalize(a: F64) -> F64:
 
 
 # --------------------------------------------------------------------------------------------- IoU
-def _y_rotations() -> F64:
-    """(20, 3, 3) rotations about y by 2*pi*k/20, k = 0..19 (the 3x3 part of the evaluators' Ry)."""
-    out = np.zeros((Y_SYMMETRY_STEPS, 3, 3))
-    for k in range(Y_SYMMETRY_STEPS):
-        a = 2 * math.pi * k / float(Y_SYMMETRY_STEPS)
-        out[k] = [[np.cos(a), 0.0, np.sin(a)], [0.0, 1.0, 0.0], [-np.sin(a), 0.0, np.cos(a)]]
-    return out
+def _y_spin_cos_sin() -> tuple[F64, F64]:
+    """(20,) cos and sin of the prediction spins 2*pi*k/20, k = 0..19 (the evaluators' ``Ry``)."""
+    a = np.array([2 * math.pi * k / float(Y_SYMMETRY_STEPS) for k in range(Y_SYMMETRY_STEPS)])
+    return np.cos(a), np.sin(a)
 
 
-def _aabb_iou(lin_1: F64, t_1: F64, half_1: F64, lo_2: F64, hi_2: F64) -> F64:
-    """IoU of the camera-axis-aligned box of box 1 (linear part, translation, half extents) with box 2.
-
-    Shapes broadcast over leading dimensions; the last one is the camera axis (3).
-    """
-    ext = np.einsum("...ij,...j->...i", np.abs(lin_1), half_1)
-    lo_1, hi_1 = t_1 - ext, t_1 + ext
+def _iou_from_extents(t_1: F64, ext_1: F64, lo_2: F64, hi_2: F64) -> F64:
+    """IoU of the axis-aligned box ``t_1 +- ext_1`` with ``[lo_2, hi_2]``; leading dims broadcast, last is 3."""
+    lo_1, hi_1 = t_1 - ext_1, t_1 + ext_1
     d = np.minimum(hi_1, hi_2) - np.maximum(lo_1, lo_2)
     inter = np.where(d.min(axis=-1) < 0, 0.0, np.prod(d, axis=-1))
     union = np.prod(hi_1 - lo_1, axis=-1) + np.prod(hi_2 - lo_2, axis=-1) - inter
@@ -172,28 +167,46 @@ def _aabb_iou(lin_1: F64, t_1: F64, half_1: F64, lo_2: F64, hi_2: F64) -> F64:
         return inter / union
 
 
+def _half_extents(lin: F64, half: F64) -> F64:
+    """Half extents of the camera-axis-aligned box enclosing ``lin @ (+-half)``: ``|lin| @ half``, (N, 3)."""
+    return (
+        np.abs(lin[:, :, 0]) * half[:, 0:1] + np.abs(lin[:, :, 1]) * half[:, 1:2] + np.abs(lin[:, :, 2]) * half[:, 2:3]
+    )
+
+
 def _box_iou(pred_RT: F64, pred_size: F64, gt_RT: F64, gt_size: F64, symmetric: NDArray[np.bool_]) -> F64:
-    """Unchecked :func:`box_iou` on (N, 4, 4), (N, 3) arrays and an (N,) symmetric mask."""
+    """Unchecked :func:`box_iou` on (N, 4, 4), (N, 3) arrays and an (N,) symmetric mask.
+
+    The enclosing box of a posed box is ``t +- |s R| @ (size / 2)``: the per-axis extreme of the 8 mapped
+    corners. The y sweep right-multiplies the prediction by ``Ry``, which mixes its columns 0 and 2 only.
+    """
     n = pred_RT.shape[0]
-    gt_ext = np.einsum("nij,nj->ni", np.abs(gt_RT[:, :3, :3]), gt_size / 2)
+    gt_ext = _half_extents(gt_RT[:, :3, :3], gt_size / 2)
     lo_2, hi_2 = gt_RT[:, :3, 3] - gt_ext, gt_RT[:, :3, 3] + gt_ext
-    out = np.empty(n)
-    plain = ~symmetric
+    out = np.zeros(n)
+    # Pairs that cannot overlap under any spin: |lin_i . h| <= ||lin_i|| ||h|| bounds the prediction's
+    # half extent on axis i for every y spin (a spin keeps the row norms), so a centre distance beyond
+    # bound + gt extent gives inter = 0 and IoU exactly 0, as the full computation would.
+    bound = np.linalg.norm(pred_RT[:, :3, :3], axis=2) * np.linalg.norm(pred_size / 2, axis=1)[:, None]
+    gap = np.abs(pred_RT[:, :3, 3] - gt_RT[:, :3, 3]) - gt_ext
+    apart = (gap > (bound + gt_ext) * 1e-6 + bound).any(axis=1)
+    plain = ~symmetric & ~apart
+    symmetric = symmetric & ~apart
     if plain.any():
-        out[plain] = _aabb_iou(
-            pred_RT[plain, :3, :3], pred_RT[plain, :3, 3], pred_size[plain] / 2, lo_2[plain], hi_2[plain]
-        )
-    if symmetric.any():
-        lin = np.einsum("nij,kjl->nkil", pred_RT[symmetric, :3, :3], _y_rotations())  # (Ns, 20, 3, 3)
-        ious = _aabb_iou(
-            lin,
-            pred_RT[symmetric, None, :3, 3],
-            pred_size[symmetric, None] / 2,
-            lo_2[symmetric, None],
-            hi_2[symmetric, None],
-        )
+        ext = _half_extents(pred_RT[plain, :3, :3], pred_size[plain] / 2)
+        out[plain] = _iou_from_extents(pred_RT[plain, :3, 3], ext, lo_2[plain], hi_2[plain])
+    cos, sin = _y_spin_cos_sin()
+    for a in range(0, n, _SWEEP_CHUNK):  # chunks bound the (pairs, 20, 3) intermediates
+        idx = a + np.flatnonzero(symmetric[a : a + _SWEEP_CHUNK])
+        if len(idx) == 0:
+            continue
+        lin, h = pred_RT[idx, None, :3, :3], pred_size[idx, None, :] / 2  # (Ns, 1, 3, 3), (Ns, 1, 3)
+        col_0 = cos[:, None] * lin[..., 0] - sin[:, None] * lin[..., 2]  # (Ns, 20, 3): columns of lin @ Ry
+        col_2 = sin[:, None] * lin[..., 0] + cos[:, None] * lin[..., 2]
+        ext = np.abs(col_0) * h[..., 0:1] + np.abs(lin[..., 1]) * h[..., 1:2] + np.abs(col_2) * h[..., 2:3]
+        ious = _iou_from_extents(pred_RT[idx, None, :3, 3], ext, lo_2[idx, None], hi_2[idx, None])
         # The evaluators keep a running Python max starting at 0: NaN never wins.
-        out[symmetric] = np.max(np.where(np.isnan(ious), 0.0, ious), axis=1, initial=0.0)
+        out[idx] = np.max(np.where(np.isnan(ious), 0.0, ious), axis=1, initial=0.0)
     return out
 
 
@@ -222,7 +235,8 @@ def box_iou(
             mug whose gt handle is hidden).
 
     Returns:
-        float or (N,) float64 in [0, 1]; NaN where both boxes have zero volume.
+        float or (N,) float64 in [0, 1]. Boxes that cannot overlap give 0 (two overlapping boxes of zero
+        volume give NaN, 0/0).
 
     Note:
         This is not an oriented-box IoU: a box with equal x and z extents rotated by 90 degrees about y

@@ -102,6 +102,22 @@ def test_box_iou_matches_corner_brute_force():
     assert 0.05 < np.mean(got) < 0.95  # a meaningful spread, not all 0 or all 1
 
 
+def test_box_iou_of_spread_pairs_matches_brute_force_exactly_at_zero():
+    # Far-apart pairs are skipped as non-overlapping: the result must still be the brute force's,
+    # including pairs just touching or just overlapping, with and without the y sweep.
+    rng = np.random.default_rng(11)
+    n = 400
+    P = np.array([rt(rotation(rng), 0.2, rng.uniform(-0.25, 0.25, 3) + [0, 0, 1]) for _ in range(n)])
+    G = np.array([rt(rotation(rng), 0.2, [0, 0, 1]) for _ in range(n)])
+    ps, gs = rng.uniform(0.2, 0.7, (n, 3)), rng.uniform(0.2, 0.7, (n, 3))
+    sym = rng.random(n) < 0.5
+    got = box_iou(P, ps, G, gs, sym)
+    ref = np.array([(_corner_sym_iou if s else _corner_iou)(P[i], ps[i], G[i], gs[i]) for i, s in enumerate(sym)])
+    np.testing.assert_allclose(got, ref, atol=1e-12)
+    np.testing.assert_array_equal(got == 0, ref == 0)
+    assert 0.2 < (ref == 0).mean() < 0.9 and (ref > 0).sum() > 40
+
+
 def test_box_iou_broadcasts_one_gt_against_many_predictions():
     rng = np.random.default_rng(2)
     P = np.array([rt(rotation(rng), 0.2, [0, 0, 1]) for _ in range(5)])
