@@ -108,15 +108,13 @@ def evaluate(
 
     Each record is one image in the NOCS result-pickle layout (a dict; other keys are ignored):
 
-    ============================ ========== ==========================================================
-    ``gt_class_ids``             (N,)       1-based category ids (``categories[id - 1]``)
-    ``gt_RTs``                   (N, 4, 4)  ``[[s*R, t], [0, 0, 0, 1]]`` object -> camera, t in metres
-    ``gt_scales``                (N, 3)     canonical box extents ("sizes"; the metric box is s * size)
-    ``gt_handle_visibility``     (N,)       0/1, read for ``mug`` only; optional (default all 1)
-    ``pred_class_ids``           (M,)       1-based, integer values
-    ``pred_RTs``, ``pred_scales`` (M, 4, 4), (M, 3) as for the gt
-    ``pred_scores``              (M,)       required by ``"lapose"``, never read by ``"unidp"``
-    ============================ ========== ==========================================================
+    * ``gt_class_ids`` (N,): 1-based category ids (``categories[id - 1]``);
+    * ``gt_RTs`` (N, 4, 4): ``[[s*R, t], [0, 0, 0, 1]]``, object -> camera, t in metres;
+    * ``gt_scales`` (N, 3): canonical box extents ("sizes"; the metric box is ``s * size``);
+    * ``gt_handle_visibility`` (N,): 0/1, read for ``mug`` only; optional (default all 1);
+    * ``pred_class_ids`` (M,): 1-based, integer values;
+    * ``pred_RTs`` (M, 4, 4) and ``pred_scales`` (M, 3): as for the gt;
+    * ``pred_scores`` (M,): required by ``"lapose"``, never read by ``"unidp"``.
 
     Both protocols compute the same two families (shared/METRICS.md §3): ``absolute`` on the RTs as given
     (IoU, and pose thresholds in degrees and cm) and ``scale_agnostic`` on ``[[R, t/s], [0, 0, 0, 1]]``
@@ -148,7 +146,12 @@ def evaluate(
       but no gt has NaN IoU APs (so a NaN IoU mean) and pose APs of 0 (nothing passes its gate).
     * Q13: the IoU, NIoU and error matrices are float32, and so is the recall.
     * Q14: the degree list holds 360 twice (given + appended); "no constraint" reads the last entry.
+    * Q15: input hygiene: the official code needs integer class ids and exact ``[0, 0, 0, 1]`` last RT
+      rows (else it exits) and defaults a missing ``gt_handle_visibility`` to ones; here bad records raise
+      InputError and the default is kept.
     * Q16: the scale-agnostic NIoU is normalised twice (bit-level only).
+    * Q17: the official log prints only the means; the per-category values exist in its arrays and are
+      reported here as ``per_class_percent``.
 
     ``protocol="lapose"`` is LaPose's evaluator (``evaluation/evaluate.py`` with its default flags,
     shared/METRICS_LAPOSE.md), the lineage of the two-stage RGB baselines' numbers:
