@@ -125,8 +125,9 @@ class _Head(nn.Module):
 class ConvBackend(FeatureBackend):
     """A ResNet/FPN-style CNN with mean, instance and two foreground heads (stride 4 or 8).
 
-    Presets: ``tiny`` (widths 16-128, ~0.6 M parameters), ``small`` (the default,
-    24/32-192, ~1.9 M), ``base`` (32/48-384, ~7 M); all at 480 x 640, stride 4, D = 64.
+    Presets: ``tiny`` (widths 24-160, 1.0 M parameters, 4.1 GFLOPs), ``small`` (the
+    default, 32-192, 2.3 M, 7.3 GFLOPs), ``base`` (48-384, 8.4 M, 22 GFLOPs); all at
+    480 x 640, stride 4, D = 64.
 
     Example:
         >>> import numpy as np

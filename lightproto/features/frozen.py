@@ -160,12 +160,17 @@ def opencv_descriptor_dim(options: FrozenOptions) -> int:
 
 
 def _lab_cells(image: np.ndarray, stride: int, h: int, w: int) -> np.ndarray:
-    """(3, h, w) mean CIE-Lab of each stride x stride cell, scaled to about [-1, 1] (L / 100, a / 128, b / 128)."""
+    """(3, h, w) mean CIE-Lab of each stride x stride cell, scaled to about [-1, 1] (L / 100, a / 128, b / 128).
+
+    OpenCV's 8-bit Lab (``L * 255 / 100``, ``a + 128``, ``b + 128``, quantised to integers) is
+    averaged per cell with ``INTER_AREA``, which for an integer factor is the exact block mean.
+    """
     import cv2
 
-    lab = cv2.cvtColor(image[: h * stride, : w * stride].astype(np.float32) / 255.0, cv2.COLOR_RGB2Lab)
-    cells = lab.reshape(h, stride, w, stride, 3).mean(axis=(1, 3))
-    return (cells / np.array([100.0, 128.0, 128.0], np.float32)).transpose(2, 0, 1)
+    lab8 = cv2.cvtColor(np.ascontiguousarray(image[: h * stride, : w * stride]), cv2.COLOR_RGB2Lab)
+    cells = cv2.resize(lab8.astype(np.float32), (w, h), interpolation=cv2.INTER_AREA).reshape(h, w, 3)
+    lab = (cells - np.array([0.0, 128.0, 128.0], np.float32)) * np.array([100.0 / 255.0, 1.0, 1.0], np.float32)
+    return (lab / np.array([100.0, 128.0, 128.0], np.float32)).transpose(2, 0, 1)
 
 
 def opencv_descriptors(image: np.ndarray, options: FrozenOptions | None = None) -> np.ndarray:
@@ -178,8 +183,8 @@ def opencv_descriptors(image: np.ndarray, options: FrozenOptions | None = None) 
     Returns:
         (C, H // s, W // s) float32, ``C = opencv_descriptor_dim(options)``; DAISY is
         unit-normalised per cell (``DAISY_NRM_FULL``; zero where there is no gradient),
-        SIFT divided by 512 (OpenCV scales it to a norm of about 512), Lab scaled by
-        (1/100, 1/128, 1/128).
+        SIFT divided by 512 (OpenCV scales it to a norm of about 512), Lab (OpenCV's
+        8-bit conversion, averaged per cell) scaled by (1/100, 1/128, 1/128).
 
     Raises:
         InputError: if ``image`` is not an RGB uint8 image of at least one cell.
