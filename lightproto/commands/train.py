@@ -1,0 +1,74 @@
+"""``lightproto train``: train a feature backend and the prototype vertex features."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+HELP = "train a model on NOCS-format data (REAL275, CAMERA25, SynthNOCS)"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """Arguments of ``lightproto train``."""
+    p.add_argument("--data", nargs="+", required=True, metavar="ROOT[::SPLIT]",
+                   help="training datasets, e.g. data/synth::train data/REAL275::real_train")
+    p.add_argument("--weights", nargs="+", type=float, default=None,
+                   help="sampling weight per dataset (default: by size); the paper's mix is 1 real : 3 synthetic")
+    p.add_argument("--out", required=True, help="output folder (train.jsonl, checkpoint.pt, model.pt)")
+    p.add_argument("--backend", default="conv", help="feature backend: conv, frozen, vit-adapter")
+    p.add_argument("--backend-config", default='{"preset": "small"}', help="backend configuration as JSON")
+    p.add_argument("--iterations", type=int, default=10000)
+    p.add_argument("--batch-size", type=int, default=8)
+    p.add_argument("--lr", type=float, default=1e-4)
+    p.add_argument("--eta-min", type=float, default=1e-7)
+    p.add_argument("--warmup", type=int, default=500)
+    p.add_argument("--weight-decay", type=float, default=0.05)
+    p.add_argument("--max-vertices", type=int, default=256, help="visible vertices sampled per object (0 = all)")
+    p.add_argument("--no-augment", action="store_true", help="switch the photometric augmentation off")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, default=None, help="torch threads")
+    p.add_argument("--workers", type=int, default=1, help="data-loading worker processes")
+    p.add_argument("--log-every", type=int, default=20)
+    p.add_argument("--checkpoint-every", type=int, default=500)
+    p.add_argument("--val-data", default=None, metavar="ROOT[::SPLIT]", help="validation dataset")
+    p.add_argument("--val-every", type=int, default=0, help="iterations between validations (0 = at the end)")
+    p.add_argument("--val-images", type=int, default=50)
+    p.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.pt")
+    p.add_argument("--stop-at", type=int, default=None, metavar="N",
+                   help="stop after iteration N of the schedule (checkpoint + model written); continue later with --resume")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Train and print the model file's path."""
+    from ..errors import InputError
+    from ..training import TrainConfig, train
+
+    try:
+        backend_config = json.loads(args.backend_config)
+    except json.JSONDecodeError as exc:
+        raise InputError(f"--backend-config must be JSON, got {args.backend_config!r}: {exc}") from None
+    config = TrainConfig(
+        data=tuple(args.data),
+        weights=None if args.weights is None else tuple(args.weights),
+        backend=args.backend,
+        backend_config=backend_config,
+        iterations=args.iterations,
+        batch_size=args.batch_size,
+        lr=args.lr,
+        eta_min=args.eta_min,
+        warmup=args.warmup,
+        weight_decay=args.weight_decay,
+        max_vertices_per_object=args.max_vertices or None,
+        augment=not args.no_augment,
+        seed=args.seed,
+        threads=args.threads,
+        workers=args.workers,
+        log_every=args.log_every,
+        checkpoint_every=args.checkpoint_every,
+        val_data=args.val_data,
+        val_every=args.val_every,
+        val_images=args.val_images,
+    )
+    path = train(config, args.out, resume=args.resume, stop_at=args.stop_at)
+    print(path)
+    return 0
