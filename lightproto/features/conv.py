@@ -19,7 +19,10 @@ with padding 2 covers pixels ``4i - 2 .. 4i + 5``, centre ``4i + 1.5``; a 2x2/2 
 cells ``2i, 2i + 1``, centre ``2i + 0.5``),
 3x3 convs are symmetric and the x2 upsampling is bilinear with ``align_corners=False``,
 so cell (i, j) of the stride-s output is centred on input pixel ``s*j + (s-1)/2``
-exactly (up to the zero padding at the image border). ``input_size`` must be divisible by 32.
+exactly (up to the zero padding at the image border). Every level has ``floor(H / s)``
+cells; where a level is not exactly twice the next coarser one (``H`` not divisible by
+32, e.g. 240 x 320), the top-down path resamples at the exact cell centres
+(:func:`~lightproto.features.base.resample_cells`) instead of the x2 upsampling.
 
 Norm: ``"group"`` (GroupNorm, batch-size independent, the default) or ``"batch"``
 (BatchNorm, slightly faster at inference).
@@ -36,7 +39,16 @@ from torch import nn
 
 from ..errors import InputError, check_range
 from ..types import FeatureMaps
-from .base import IMAGENET_MEAN, IMAGENET_STD, FeatureBackend, check_choice, check_size, normalize_features, seeded
+from .base import (
+    IMAGENET_MEAN,
+    IMAGENET_STD,
+    FeatureBackend,
+    check_choice,
+    check_size,
+    normalize_features,
+    resample_cells,
+    seeded,
+)
 
 __all__ = ["ConvOptions", "ConvBackend"]
 
@@ -48,7 +60,8 @@ class ConvOptions:
     """Configuration of the ``conv`` backend (defaults: the ``small`` preset).
 
     Attributes:
-        input_size: (H, W) pixels, both divisible by 32.
+        input_size: (H, W) pixels, at least 32 each (divisible by 32 keeps every level
+            exact; otherwise each level has floor(H / s) cells).
         widths: channels of the stages at strides 4, 8, 16, 32.
         depths: basic blocks per stage (after its patch merge).
         fpn_dim: channels of the FPN path.
@@ -71,8 +84,8 @@ class ConvOptions:
 
     def __post_init__(self) -> None:
         check_size("input_size", self.input_size)
-        if self.input_size[0] % 32 or self.input_size[1] % 32:
-            raise InputError(f"input_size must be divisible by 32, got {tuple(self.input_size)}")
+        if min(self.input_size) < 32:
+            raise InputError(f"input_size must be at least 32 x 32, got {tuple(self.input_size)}")
         for name in ("fpn_dim", "head_dim", "feature_dim"):
             check_range(name, getattr(self, name), 1, None, integer=True)
         for name, low in (("widths", 1), ("depths", 0)):
@@ -120,6 +133,13 @@ class _Head(nn.Module):
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         h = self.conv(x)
         return self.features(h), torch.sigmoid(self.foreground(h))[:, 0]
+
+
+def _upsample2(x: torch.Tensor, size: torch.Size, stride: int) -> torch.Tensor:
+    """Upsample a stride-``stride`` map to ``size`` cells of stride ``stride / 2`` (bilinear, exact centres)."""
+    if tuple(size) == (2 * x.shape[-2], 2 * x.shape[-1]):  # the same mapping, faster
+        return F.interpolate(x, size=tuple(size), mode="bilinear", align_corners=False)
+    return resample_cells(x, stride, stride // 2, (int(size[0]), int(size[1])))
 
 
 class ConvBackend(FeatureBackend):
@@ -184,8 +204,10 @@ class ConvBackend(FeatureBackend):
             feats.append(y)
         feats = feats[-len(self.laterals) :]
         p = self.laterals[-1](feats[-1])
+        s = 32
         for lat, f in zip(reversed(self.laterals[:-1]), reversed(feats[:-1]), strict=True):
-            p = lat(f) + F.interpolate(p, scale_factor=2.0, mode="bilinear", align_corners=False)
+            p = lat(f) + _upsample2(p, f.shape[-2:], s)
+            s //= 2
         f_m, fg_m = self.head_mean(p)
         f_i, fg_i = self.head_instance(p)
         return FeatureMaps(normalize_features(f_m), normalize_features(f_i), fg_m, fg_i, self.stride)

@@ -10,7 +10,7 @@ import torch
 from feature_testing import official_state_dict
 
 from lightproto.errors import InputError, ModelError
-from lightproto.features import FeatureBackend, FrozenBackend, VitAdapterBackend, build_backend
+from lightproto.features import FeatureBackend, FrozenBackend, VitAdapterBackend, build_backend, resample_cells
 from lightproto.types import FeatureMaps
 
 
@@ -31,6 +31,7 @@ class TinyModule(torch.nn.Module):
 
 CASES = {
     "conv-tiny": ("conv", {"preset": "tiny", "input_size": [64, 96]}),
+    "conv-odd-size": ("conv", {"preset": "tiny", "input_size": [60, 84]}),
     "conv-batchnorm-s8": ("conv", {"preset": "tiny", "input_size": [64, 96], "norm": "batch", "output_stride": 8}),
     "frozen-opencv": ("frozen", {"input_size": [64, 96]}),
     "frozen-sift-s4": (
@@ -207,8 +208,8 @@ def test_frozen_module_source_checks():
 
 
 def test_conv_options_errors():
-    with pytest.raises(InputError, match="divisible by 32"):
-        build_backend("conv", {"input_size": [480, 600]})
+    with pytest.raises(InputError, match="at least 32"):
+        build_backend("conv", {"input_size": [24, 600]})
     with pytest.raises(InputError, match="norm"):
         build_backend("conv", {"norm": "layer"})
     with pytest.raises(InputError, match="widths"):
@@ -259,3 +260,16 @@ def test_conv_shift_by_stride_shifts_one_cell():
         c = b.forward_preprocessed(x[..., 32:672]).mean
     torch.testing.assert_close(c[..., 64:88], a[..., 72:96], atol=1e-4, rtol=1e-4)
     assert not torch.allclose(c[..., 64:88], a[..., 64:88], atol=1e-2)
+
+
+def test_conv_levels_not_divisible_by_32_match_the_exact_upsampling():
+    """240 x 320 (half of 480 x 640): stride-32 level of 7 x 10 cells, resampled at exact centres."""
+    from lightproto.features.conv import _upsample2
+
+    b = build_backend("conv", {"preset": "tiny", "input_size": [240, 320]}).eval()
+    assert b.output_size == (60, 80)
+    with torch.no_grad():
+        assert b(np.zeros((240, 320, 3), np.uint8)).mean.shape == (1, 64, 60, 80)
+    # exact doubles take F.interpolate; the general path gives the same values there
+    x = torch.randn(1, 3, 5, 6)
+    torch.testing.assert_close(_upsample2(x, torch.Size([10, 12]), 32), resample_cells(x, 32, 16, (10, 12)))

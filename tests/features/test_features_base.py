@@ -129,7 +129,7 @@ def test_options_from_dict_rejects_unknown_and_converts_lists():
     with pytest.raises(InputError, match=r"unknown key\(s\) \['widht'\]"):
         options_from_dict(ConvOptions, {"widht": 3})
     with pytest.raises(InputError, match="input_size"):
-        options_from_dict(ConvOptions, {"input_size": [60, 96]})
+        options_from_dict(ConvOptions, {"input_size": [16, 96]})
     with pytest.raises(InputError, match="must be a dict"):
         options_from_dict(ConvOptions, [1, 2])
     with pytest.raises(InputError, match="level_strides"):
