@@ -32,6 +32,7 @@ every other one the CAMERA camera, unless a camera is given.
 
 from __future__ import annotations
 
+import json
 import logging
 import os
 from collections.abc import Iterator, Sequence
@@ -55,6 +56,9 @@ __all__ = [
     "is_complete",
     "list_split",
     "camera_for_path",
+    "CAMERA_FILE",
+    "read_camera_file",
+    "write_camera_file",
     "encode_nocs",
     "decode_nocs",
     "decode_depth",
@@ -320,6 +324,35 @@ def camera_for_path(path: str | os.PathLike[str]) -> Camera:
     """
     parts = Path(path).parts[:-1]
     return REAL275_CAMERA if any(p.startswith("real_") for p in parts) else CAMERA25_CAMERA
+
+
+#: Name of the optional per-dataset intrinsics file: JSON ``{"fx", "fy", "cx", "cy", "width", "height"}``
+#: in pixels. REAL275 and CAMERA25 have none (their cameras are fixed by subset); SynthNOCS writes one.
+CAMERA_FILE = "camera.json"
+
+
+def write_camera_file(folder: str | os.PathLike[str], camera: Camera) -> None:
+    """Write ``folder/camera.json`` (atomically) so that :class:`NOCSDataset` uses this camera."""
+    atomic_write_text(Path(folder) / CAMERA_FILE, json.dumps(camera.to_dict(), indent=2) + "\n")
+
+
+def read_camera_file(root: str | os.PathLike[str], split: str | None = None) -> Camera | None:
+    """The camera of ``root/split/camera.json`` or ``root/camera.json``, or None when neither exists.
+
+    Raises:
+        DataError: for a malformed file (named in the message).
+    """
+    folders = ([Path(root) / split] if split else []) + [Path(root)]
+    for folder in folders:
+        path = folder / CAMERA_FILE
+        if path.is_file():
+            try:
+                d = json.loads(path.read_text(encoding="utf-8"))
+                return Camera(float(d["fx"]), float(d["fy"]), float(d["cx"]), float(d["cy"]),
+                              d.get("width"), d.get("height"))
+            except (ValueError, KeyError, TypeError, InputError) as exc:
+                raise DataError(f"{path}: malformed camera file: {exc}") from None
+    return None
 
 
 def _as_camera(camera: Any) -> Camera | None:
@@ -891,8 +924,10 @@ class NOCSDataset:
             subset folder); None for every image under ``root`` (see :func:`list_split`).
         with_nocs: read the NOCS maps into ``sample.nocs``.
         with_depth: read the depth images into ``sample.depth``.
-        camera: a :class:`Camera` or (3, 3) K for every image; None picks REAL275's or
-            CAMERA25's per image by its path (:func:`camera_for_path`).
+        camera: a :class:`Camera` or (3, 3) K for every image; None reads the
+            dataset's ``camera.json`` (:data:`CAMERA_FILE`, in the split folder or the root;
+            written by SynthNOCS), and without one picks REAL275's or CAMERA25's per image
+            by its path (:func:`camera_for_path`).
 
     Attributes:
         paths: the image prefixes (str), in order.
@@ -921,6 +956,8 @@ class NOCSDataset:
         self.with_depth = bool(with_depth)
         self.camera = _as_camera(camera)
         self.paths: list[str] = list_split(root, split)
+        if self.camera is None:
+            self.camera = read_camera_file(self.root, split)
 
     def __len__(self) -> int:
         return len(self.paths)

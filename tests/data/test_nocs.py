@@ -605,3 +605,24 @@ def test_read_is_deterministic(tmp_path):
     b = read_sample(truth.prefix, with_nocs=True, with_depth=True)
     for name in ("image", "masks", "rotations", "nocs", "depth", "ignore_mask"):
         np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
+
+
+def test_camera_file_is_used_and_validated(tmp_path):
+    from lightproto import Camera
+    from lightproto.data import NOCSDataset
+    from lightproto.data.nocs import CAMERA_FILE, read_camera_file, write_camera_file
+    from lightproto.errors import DataError
+
+    assert read_camera_file(tmp_path) is None
+    cam = Camera(600.0, 601.0, 300.5, 200.5, 640, 480)
+    write_camera_file(tmp_path, cam)
+    assert read_camera_file(tmp_path) == cam
+    (tmp_path / "test").mkdir()
+    assert read_camera_file(tmp_path, "test") == cam  # falls back to the root's file
+    split_cam = Camera(500.0, 500.0, 319.5, 239.5, 640, 480)
+    write_camera_file(tmp_path / "test", split_cam)
+    assert read_camera_file(tmp_path, "test") == split_cam
+    assert NOCSDataset(tmp_path, split="test").camera == split_cam
+    (tmp_path / CAMERA_FILE).write_text("{not json")
+    with pytest.raises(DataError, match="camera.json"):
+        read_camera_file(tmp_path)
