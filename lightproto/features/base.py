@@ -29,12 +29,12 @@ weights live in ``backend.state_dict()``.
 from __future__ import annotations
 
 import abc
+import contextlib
 import copy
 import dataclasses
-import logging
 import math
-from collections.abc import Mapping
-from typing import Any, ClassVar
+from collections.abc import Iterator, Mapping
+from typing import Any, ClassVar, Self
 
 import numpy as np
 import torch
@@ -57,9 +57,10 @@ __all__ = [
     "options_from_dict",
     "options_to_dict",
     "group_norm",
+    "check_choice",
+    "check_size",
+    "seeded",
 ]
-
-log = logging.getLogger(__name__)
 
 #: ImageNet channel statistics (RGB, values in [0, 1]) used by DINOv2 and lightproto's CNNs.
 IMAGENET_MEAN: tuple[float, float, float] = (0.485, 0.456, 0.406)
@@ -384,6 +385,8 @@ class FeatureBackend(nn.Module, metaclass=abc.ABCMeta):
 
     name: ClassVar[str] = ""
     options_class: ClassVar[type]
+    pixel_mean: torch.Tensor  # (1, 3, 1, 1) ImageNet mean, a non-persistent buffer (see _register_pixel_stats)
+    pixel_std: torch.Tensor
     presets: ClassVar[dict[str, dict[str, Any]]] = {}
     default_preset: ClassVar[str | None] = None
 
@@ -419,7 +422,7 @@ class FeatureBackend(nn.Module, metaclass=abc.ABCMeta):
         return options, preset
 
     @classmethod
-    def from_config(cls, config: Mapping[str, Any] | None = None, **kwargs: Any) -> FeatureBackend:
+    def from_config(cls, config: Mapping[str, Any] | None = None, **kwargs: Any) -> Self:
         """Build the backend from a (partial) config dict; see :meth:`options_from_config`."""
         options, preset = cls.options_from_config(config)
         return cls(options, preset=preset, **kwargs)
@@ -437,10 +440,10 @@ class FeatureBackend(nn.Module, metaclass=abc.ABCMeta):
     @property
     def device(self) -> torch.device:
         """The device of the backend's parameters (or buffers); CPU if it has none."""
-        for t in self.parameters():
-            return t.device
-        for t in self.buffers():
-            return t.device
+        for p in self.parameters():
+            return p.device
+        for b in self.buffers():
+            return b.device
         return torch.device("cpu")
 
     # ---- forward ------------------------------------------------------------------------
@@ -457,7 +460,7 @@ class FeatureBackend(nn.Module, metaclass=abc.ABCMeta):
         x = t.to(self.device).permute(0, 3, 1, 2).to(torch.float32) / 255.0
         return resize_images(x, self.input_size)
 
-    def forward(self, images: Any) -> FeatureMaps:  # noqa: D417
+    def forward(self, images: Any) -> FeatureMaps:
         """Compute the feature maps of a batch of images.
 
         Args:
@@ -481,6 +484,11 @@ class FeatureBackend(nn.Module, metaclass=abc.ABCMeta):
         """The parameters an optimiser should update (frozen parts excluded)."""
         return [p for p in self.parameters() if p.requires_grad]
 
+    def _register_pixel_stats(self) -> None:
+        """ImageNet mean / std as non-persistent buffers (they follow ``.to(device)``, not in the state dict)."""
+        self.register_buffer("pixel_mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False)
+        self.register_buffer("pixel_std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
+
     def _check_input(self, x: torch.Tensor) -> None:
         if x.ndim != 4 or x.shape[1] != 3 or tuple(x.shape[-2:]) != self.input_size:
             raise InputError(
@@ -495,18 +503,21 @@ class FeatureBackend(nn.Module, metaclass=abc.ABCMeta):
         )
 
 
-def seeded(seed: int):
-    """A context in which torch's global RNG is seeded, restored afterwards (CPU generator).
+@contextlib.contextmanager
+def seeded(seed: int) -> Iterator[None]:
+    """A context in which torch's CPU random generator is seeded, and restored afterwards.
 
-    Backends build their modules inside it so that construction is deterministic and
-    leaves no trace on the caller's random state.
+    Backends build their modules inside it, so that construction is deterministic and
+    leaves the caller's random state as it was.
+
+    Example:
+        >>> with seeded(3):
+        ...     a = torch.rand(2)
+        >>> with seeded(3):
+        ...     b = torch.rand(2)
+        >>> bool(torch.equal(a, b))
+        True
     """
-    import contextlib
-
-    @contextlib.contextmanager
-    def _ctx():
-        with torch.random.fork_rng(devices=[]):
-            torch.manual_seed(int(seed))
-            yield
-
-    return _ctx()
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(int(seed))
+        yield

@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import cast
 
 import torch
 import torch.nn.functional as F
@@ -40,8 +41,6 @@ from torch import nn
 from ..errors import InputError, check_range
 from ..types import FeatureMaps
 from .base import (
-    IMAGENET_MEAN,
-    IMAGENET_STD,
     FeatureBackend,
     check_choice,
     check_size,
@@ -97,7 +96,7 @@ class ConvOptions:
         check_range("seed", self.seed, 0, None, integer=True)
 
 
-def _norm(kind: str, c: int) -> nn.Module:
+def _norm(kind: str, c: int) -> nn.GroupNorm | nn.BatchNorm2d:
     return nn.GroupNorm(math.gcd(c, 8), c) if kind == "group" else nn.BatchNorm2d(c)
 
 
@@ -128,7 +127,7 @@ class _Head(nn.Module):
         self.features = nn.Conv2d(c, d, 1)
         self.foreground = nn.Conv2d(c, 1, 1)
         nn.init.normal_(self.foreground.weight, std=0.01)
-        nn.init.constant_(self.foreground.bias, -math.log((1 - _FG_PRIOR) / _FG_PRIOR))
+        nn.init.constant_(cast(torch.Tensor, self.foreground.bias), -math.log((1 - _FG_PRIOR) / _FG_PRIOR))
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         h = self.conv(x)
@@ -188,8 +187,7 @@ class ConvBackend(FeatureBackend):
                     nn.init.kaiming_normal_(m.weight, mode="fan_out", nonlinearity="relu")
                     if m.bias is not None:
                         nn.init.zeros_(m.bias)
-        self.register_buffer("pixel_mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False)
-        self.register_buffer("pixel_std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
+        self._register_pixel_stats()
         self.stride = o.output_stride
         self.feature_dim = o.feature_dim
         self.has_foreground = True

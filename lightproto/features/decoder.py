@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import cast
 
 import torch
 import torch.nn.functional as F
@@ -419,8 +420,8 @@ class GeometricDecoder(nn.Module):
                 y_i = self.out_convs[lv](level_input(self.in_convs_i, lv) + up_i)
             kv_m, kv_i = seq(y_m + pos), seq(y_i + pos)
             if lv == last:
-                w_m = self.crs_attn_layers_m[lv].attention_weights(tok_m, kv_m)
-                w_i = self.crs_attn_layers_i[lv].attention_weights(tok_i, kv_i)
+                w_m = cast(TokenCrossAttention, self.crs_attn_layers_m[lv]).attention_weights(tok_m, kv_m)
+                w_i = cast(TokenCrossAttention, self.crs_attn_layers_i[lv]).attention_weights(tok_i, kv_i)
             else:
                 tok_m = self.crs_attn_layers_m[lv](tok_m, kv_m)
                 tok_i = self.crs_attn_layers_i[lv](tok_i, kv_i)

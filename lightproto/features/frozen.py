@@ -27,8 +27,9 @@ from __future__ import annotations
 
 import dataclasses
 import os
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import torch
@@ -38,8 +39,6 @@ from ..errors import InputError, ModelError, check_range
 from ..geometry import cell_centers
 from ..types import FeatureMaps
 from .base import (
-    IMAGENET_MEAN,
-    IMAGENET_STD,
     FeatureBackend,
     check_choice,
     check_size,
@@ -110,7 +109,8 @@ class FrozenOptions:
         if self.source == "dinov2":
             if self.vit is None:
                 object.__setattr__(self, "vit", ViTOptions(**VIT_PRESETS["vits14"]))
-            object.__setattr__(self, "input_size", divisible_size(self.input_size, self.vit.patch_size))
+            patch = cast(ViTOptions, self.vit).patch_size
+            object.__setattr__(self, "input_size", divisible_size(self.input_size, patch))
         else:
             object.__setattr__(self, "input_size", tuple(int(v) for v in self.input_size))
         if not self.descriptors or any(k not in _KINDS for k in self.descriptors):
@@ -145,7 +145,7 @@ class FrozenOptions:
         if self.source == "opencv":
             return int(self.descriptor_stride)
         if self.source == "dinov2":
-            return int(self.vit.patch_size)  # type: ignore[union-attr]
+            return int(cast(ViTOptions, self.vit).patch_size)
         return int(self.module_stride)
 
 
@@ -214,8 +214,8 @@ def opencv_descriptors(image: np.ndarray, options: FrozenOptions | None = None) 
             gray = cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2GRAY)
             pts = cell_centers(h, w, s).reshape(-1, 2).astype(np.float32)
         if kind == "daisy":
-            kps = cv2.KeyPoint.convert(pts, size=float(s))
-            ext = cv2.xfeatures2d.DAISY_create(
+            kps = cv2.KeyPoint.convert(pts, size=float(s))  # type: ignore[call-overload]
+            ext = cv2.xfeatures2d.DAISY_create(  # type: ignore[attr-defined]
                 radius=float(o.daisy_radius),
                 q_radius=int(o.daisy_rings),
                 q_theta=int(o.daisy_histograms),
@@ -226,8 +226,8 @@ def opencv_descriptors(image: np.ndarray, options: FrozenOptions | None = None) 
             )
             scale = 1.0
         else:
-            kps = cv2.KeyPoint.convert(pts, size=float(o.sift_size))
-            ext = cv2.SIFT_create()
+            kps = cv2.KeyPoint.convert(pts, size=float(o.sift_size))  # type: ignore[call-overload]
+            ext = cv2.SIFT_create()  # type: ignore[attr-defined]
             scale = 1.0 / 512.0
         kept, desc = ext.compute(gray, kps)
         if desc is None or len(kept) != h * w:
@@ -317,15 +317,14 @@ class FrozenBackend(FeatureBackend):
         with seeded(o.seed + 1):
             self.head_mean = _Projection(cin, o.hidden_dim, o.feature_dim, o.head_kernel)
             self.head_instance = _Projection(cin, o.hidden_dim, o.feature_dim, o.head_kernel)
-        self.register_buffer("pixel_mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False)
-        self.register_buffer("pixel_std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
+        self._register_pixel_stats()
         self.descriptor_stride = o.source_stride
         self.stride = o.output_stride or o.source_stride
         self.feature_dim = o.feature_dim
         self.has_foreground = False
 
     @classmethod
-    def options_from_config(cls, config: dict[str, Any] | None = None) -> tuple[Any, str | None]:  # noqa: D102
+    def options_from_config(cls, config: Mapping[str, Any] | None = None) -> tuple[Any, str | None]:  # noqa: D102
         config = dict(config or {})
         if isinstance(config.get("vit"), str):
             name = config["vit"]

@@ -456,7 +456,7 @@ def _infer_options(sd: dict[str, torch.Tensor], num_heads: int | None) -> ViTOpt
             raise ModelError(f"cannot infer num_heads for embed_dim {D} (DINOv2 uses 64 per head); pass num_heads")
         num_heads = D // 64
     reg = int(sd["register_tokens"].shape[1]) if "register_tokens" in sd else 0
-    interp = dict(interpolate_offset=0.0, interpolate_antialias=True) if reg else {}
+    interp: dict[str, Any] = dict(interpolate_offset=0.0, interpolate_antialias=True) if reg else {}
     try:
         return ViTOptions(
             embed_dim=D,

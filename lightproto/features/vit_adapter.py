@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -33,8 +34,6 @@ from ..errors import InputError, check_range
 from ..types import FeatureMaps
 from .adapters import AdapterOptions, make_adapters
 from .base import (
-    IMAGENET_MEAN,
-    IMAGENET_STD,
     FeatureBackend,
     check_size,
     divisible_size,
@@ -153,11 +152,10 @@ class VitAdapterBackend(FeatureBackend):
         super().__init__(options, preset)
         o = options
         with seeded(o.seed):
-            self.backbone = VisionTransformer(o.backbone)
+            self.backbone: VisionTransformer = VisionTransformer(o.backbone)
             self.adapters = make_adapters(o.backbone.embed_dim, o.backbone.depth, o.adapter)
             self.decoder = GeometricDecoder(o.backbone.embed_dim, o.feature_dim, o.decoder)
-        self.register_buffer("pixel_mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False)
-        self.register_buffer("pixel_std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
+        self._register_pixel_stats()
         self.stride = self.decoder.stride
         self.feature_dim = o.feature_dim
         self.has_foreground = True
@@ -166,7 +164,7 @@ class VitAdapterBackend(FeatureBackend):
             self.backbone.eval()
 
     @classmethod
-    def options_from_config(cls, config: dict[str, Any] | None = None) -> tuple[Any, str | None]:  # noqa: D102
+    def options_from_config(cls, config: Mapping[str, Any] | None = None) -> tuple[Any, str | None]:  # noqa: D102
         return super().options_from_config(_expand_names(dict(config or {})))
 
     @classmethod

@@ -273,3 +273,11 @@ def test_conv_levels_not_divisible_by_32_match_the_exact_upsampling():
     # exact doubles take F.interpolate; the general path gives the same values there
     x = torch.randn(1, 3, 5, 6)
     torch.testing.assert_close(_upsample2(x, torch.Size([10, 12]), 32), resample_cells(x, 32, 16, (10, 12)))
+
+
+def test_construction_leaves_the_global_random_state_alone():
+    torch.manual_seed(123)
+    state = torch.get_rng_state()
+    build_backend("conv", {"preset": "tiny", "input_size": [64, 96]})
+    build_backend("vit-adapter", CASES["vit-micro"][1])
+    assert torch.equal(torch.get_rng_state(), state)
