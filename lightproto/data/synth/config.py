@@ -1,0 +1,143 @@
+"""Options of the SynthNOCS scene generator: one frozen, self-validating dataclass."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+from typing import Any
+
+from ...errors import InputError, check_range, describe
+from ...types import CATEGORIES, Camera
+
+__all__ = ["SynthConfig", "REAL275_INTRINSICS", "SPLIT_KEYS"]
+
+#: REAL275 intrinsics at 640 x 480 (shared/PAPER_NOTES.md E.3), the default camera.
+REAL275_INTRINSICS = Camera(fx=591.0125, fy=590.16775, cx=322.525, cy=244.11084, width=640, height=480)
+
+#: Fixed stream keys of the standard splits; any other split name is keyed by its CRC-32.
+SPLIT_KEYS: dict[str, int] = {"train": 1, "val": 2, "test": 3}
+
+
+@dataclass(frozen=True)
+class SynthConfig:
+    """What a SynthNOCS scene may contain and how it is photographed.
+
+    Every field has one default; ``dataclasses.replace`` re-validates. Ranges are
+    ``(low, high)`` pairs sampled uniformly.
+
+    Attributes:
+        width, height: image size in pixels.
+        camera: intrinsics for ``width`` x ``height``; None = the REAL275 camera resized
+            to the image size (591.0 / 590.2 px focal length at 640 x 480).
+        objects: (min, max) number of target objects per image (1-8 by the issue).
+        category_weights: relative frequency of each of ``CATEGORIES`` (0 excludes one).
+        repeat_prob: probability that an object repeats a category already in the scene,
+            so that several instances of one category are common.
+        distractors: (min, max) number of unlabelled distractor objects on the table
+            (class 0 in ``_meta.txt``).
+        clutter: (min, max) number of large unlabelled objects on the floor near the walls
+            (background: not in the instance map).
+        elevation_deg: camera elevation above the table plane, degrees.
+        distance_m: distance from the camera to the point it looks at on the table, metres.
+        roll_deg: maximal absolute camera roll, degrees.
+        shadows: draw soft shadows of the objects on the table.
+        sensor_effects: exposure and white-balance jitter, vignetting, blur and noise.
+        min_visible_pixels: a target with fewer visible pixels is written like a
+            distractor (no label entry, class 0 in ``_meta.txt``: an ignore region);
+            a target with no visible pixel is not written at all.
+        handle_min_fraction: a mug's handle counts as visible when its visible pixels
+            are at least this fraction of the mug's visible pixels (and at least 3).
+    """
+
+    width: int = 640
+    height: int = 480
+    camera: Camera | None = None
+    objects: tuple[int, int] = (1, 8)
+    category_weights: tuple[float, ...] = (1.0, 1.0, 1.0, 1.0, 1.0, 1.0)
+    repeat_prob: float = 0.5
+    distractors: tuple[int, int] = (0, 3)
+    clutter: tuple[int, int] = (0, 3)
+    elevation_deg: tuple[float, float] = (15.0, 75.0)
+    distance_m: tuple[float, float] = (0.4, 1.5)
+    roll_deg: float = 5.0
+    shadows: bool = True
+    sensor_effects: bool = True
+    min_visible_pixels: int = 32
+    handle_min_fraction: float = 0.02
+
+    def __post_init__(self) -> None:
+        check_range("width", self.width, 8, 8192, integer=True)
+        check_range("height", self.height, 8, 8192, integer=True)
+        object.__setattr__(self, "width", int(self.width))
+        object.__setattr__(self, "height", int(self.height))
+        if self.camera is not None:
+            if not isinstance(self.camera, Camera):
+                raise InputError(f"camera must be a lightproto Camera or None, got {describe(self.camera)}")
+            if self.camera.width is not None and (self.camera.width, self.camera.height) != (self.width, self.height):
+                raise InputError(
+                    f"camera must be for {self.width}x{self.height} images, got one for "
+                    f"{self.camera.width}x{self.camera.height}; use camera.resized({self.width}, {self.height})"
+                )
+        self._pair("objects", 1, 254, integer=True)
+        self._pair("distractors", 0, 64, integer=True)
+        self._pair("clutter", 0, 16, integer=True)
+        if self.objects[1] + self.distractors[1] > 254:
+            raise InputError(f"objects + distractors must fit 254 instance ids, got {self.objects[1] + self.distractors[1]}")
+        w = tuple(self.category_weights)
+        if len(w) != len(CATEGORIES):
+            raise InputError(f"category_weights must have {len(CATEGORIES)} entries {list(CATEGORIES)}, got {len(w)}")
+        for name, v in zip(CATEGORIES, w):
+            check_range(f"category_weights[{name}]", v, 0.0, None)
+        if not sum(float(v) for v in w) > 0:
+            raise InputError(f"category_weights must have a positive entry, got {list(w)}")
+        object.__setattr__(self, "category_weights", tuple(float(v) for v in w))
+        check_range("repeat_prob", self.repeat_prob, 0.0, 1.0)
+        self._pair("elevation_deg", 1.0, 89.0)
+        self._pair("distance_m", 0.1, 10.0)
+        check_range("roll_deg", self.roll_deg, 0.0, 45.0)
+        for name in ("shadows", "sensor_effects"):
+            if not isinstance(getattr(self, name), bool):
+                raise InputError(f"{name} must be a bool, got {describe(getattr(self, name))}")
+        check_range("min_visible_pixels", self.min_visible_pixels, 1, None, integer=True)
+        object.__setattr__(self, "min_visible_pixels", int(self.min_visible_pixels))
+        check_range("handle_min_fraction", self.handle_min_fraction, 0.0, 1.0)
+
+    def _pair(self, name: str, low: float, high: float, integer: bool = False) -> None:
+        v = getattr(self, name)
+        if not isinstance(v, (tuple, list)) or len(v) != 2:
+            raise InputError(f"{name} must be a (min, max) pair, got {describe(v)}")
+        for x in v:
+            check_range(name, x, low, high, integer=integer)
+        if v[0] > v[1]:
+            raise InputError(f"{name} must be (min, max) with min <= max, got {tuple(v)}")
+        cast = int if integer else float
+        object.__setattr__(self, name, (cast(v[0]), cast(v[1])))
+
+    @property
+    def intrinsics(self) -> Camera:
+        """The camera used, with width and height set."""
+        if self.camera is not None:
+            c = self.camera
+            return c if c.width is not None else Camera(c.fx, c.fy, c.cx, c.cy, self.width, self.height)
+        if (self.width, self.height) == (640, 480):
+            return REAL275_INTRINSICS
+        return REAL275_INTRINSICS.resized(self.width, self.height)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready dict of the fields (the camera as a dict or None)."""
+        d = {f.name: getattr(self, f.name) for f in fields(self)}
+        d["camera"] = None if self.camera is None else self.camera.to_dict()
+        for k, v in d.items():
+            if isinstance(v, tuple):
+                d[k] = list(v)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> SynthConfig:
+        """Inverse of :meth:`to_dict`."""
+        kw = dict(d)
+        if kw.get("camera") is not None:
+            kw["camera"] = Camera(**kw["camera"])
+        for k, v in kw.items():
+            if isinstance(v, list):
+                kw[k] = tuple(v)
+        return cls(**kw)
