@@ -62,13 +62,29 @@ def main() -> None:
         rows.append(("render + write", args.images, wall, cpu))
 
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
-    print(f"SynthNOCS {w}x{h}, {args.objects} target objects (+0-3 distractors, 0-3 clutter), "
-          f"1 process, 1 thread; load average {load:.2f} on {os.cpu_count()} cores")
+    print(
+        f"SynthNOCS {w}x{h}, {args.objects} target objects (+0-3 distractors, 0-3 clutter), "
+        f"1 process, 1 thread; load average {load:.2f} on {os.cpu_count()} cores"
+    )
     print(f"mean labelled instances {np.mean(ninst):.2f}, mean object pixels {np.mean(npix):.0f}")
-    print(f"| {'stage':<15} | {'images':>6} | {'ms/img (wall)':>13} | {'img/s (wall)':>12} | {'ms/img (cpu)':>12} | {'img/s (cpu)':>11} |")
-    print(f"|{'-' * 17}|{'-' * 8}|{'-' * 15}|{'-' * 14}|{'-' * 14}|{'-' * 13}|")
+    head = ("stage", "images", "ms/img (wall)", "img/s (wall)", "ms/img (cpu)", "img/s (cpu)")
+    widths = (15, 6, 13, 12, 12, 11)
+    print(
+        "| "
+        + " | ".join(f"{h:<{w}}" if k == 0 else f"{h:>{w}}" for k, (h, w) in enumerate(zip(head, widths, strict=True)))
+        + " |"
+    )
+    print("|" + "|".join("-" * (w + 2) for w in widths) + "|")
     for name, n, wall, cpu in rows:
-        print(f"| {name:<15} | {n:>6} | {1000 * wall / n:>13.1f} | {n / wall:>12.2f} | {1000 * cpu / n:>12.1f} | {n / cpu:>11.2f} |")
+        vals = (
+            f"{name:<15}",
+            f"{n:>6}",
+            f"{1000 * wall / n:>13.1f}",
+            f"{n / wall:>12.2f}",
+            f"{1000 * cpu / n:>12.1f}",
+            f"{n / cpu:>11.2f}",
+        )
+        print("| " + " | ".join(vals) + " |")
 
 
 if __name__ == "__main__":

@@ -54,29 +54,40 @@ def _camera(text: str) -> tuple[float, float, float, float]:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the ``synth`` options to ``parser``."""
     parser.add_argument("out", nargs="?", help="dataset root to write (OUT/<split>/00000/0000_color.png, ...)")
-    parser.add_argument("--split", default="train", help="split (stream and folder) name: train, val, test, ... (default train)")
+    parser.add_argument(
+        "--split", default="train", help="split (stream and folder) name: train, val, test, ... (default train)"
+    )
     parser.add_argument("--images", type=int, default=None, help="number of images (default 1000; 8 with --preview)")
     parser.add_argument("--start", type=int, default=0, help="index of the first image (default 0)")
     parser.add_argument("--seed", type=int, default=0, help="dataset seed (default 0)")
     parser.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
     parser.add_argument("--size", type=_size, default=(640, 480), help="image size WIDTHxHEIGHT (default 640x480)")
-    parser.add_argument("--camera", type=_camera, default=None,
-                        help="intrinsics fx,fy,cx,cy for --size (default: REAL275's, resized to --size)")
+    parser.add_argument(
+        "--camera",
+        type=_camera,
+        default=None,
+        help="intrinsics fx,fy,cx,cy for --size (default: REAL275's, resized to --size)",
+    )
     parser.add_argument("--objects", type=_range, default=(1, 8), help="targets per image, MIN-MAX (default 1-8)")
-    parser.add_argument("--distractors", type=_range, default=(0, 3), help="distractors per image, MIN-MAX (default 0-3)")
-    parser.add_argument("--categories", default=None,
-                        help="comma-separated categories to draw from (default: all six)")
+    parser.add_argument(
+        "--distractors", type=_range, default=(0, 3), help="distractors per image, MIN-MAX (default 0-3)"
+    )
+    parser.add_argument("--categories", default=None, help="comma-separated categories to draw from (default: all six)")
     parser.add_argument("--no-sensor-effects", action="store_true", help="no noise, blur, exposure or vignetting")
     parser.add_argument("--no-shadows", action="store_true", help="no shadows on the table")
-    parser.add_argument("--preview", metavar="PNG", default=None,
-                        help="write a contact sheet (image + boxes | mask | NOCS) of the first --images images "
-                             "of the split instead of writing the dataset; OUT is not needed")
+    parser.add_argument(
+        "--preview",
+        metavar="PNG",
+        default=None,
+        help="write a contact sheet (image + boxes | mask | NOCS) of the first --images images "
+        "of the split instead of writing the dataset; OUT is not needed",
+    )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
 def _config(args: argparse.Namespace) -> Any:
-    from ..types import CATEGORIES, Camera
     from ..data.synth import SynthConfig
+    from ..types import CATEGORIES, Camera
 
     w, h = args.size
     camera = None
@@ -118,8 +129,9 @@ def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     with tqdm(total=n, unit="img", desc=f"synth {args.split}", disable=args.no_progress, file=sys.stderr) as bar:
-        report = generate(args.out, args.split, n, args.seed, workers=args.workers, config=cfg, start=args.start,
-                          progress=bar.update)
+        report = generate(
+            args.out, args.split, n, args.seed, workers=args.workers, config=cfg, start=args.start, progress=bar.update
+        )
     print(
         f"{args.split}: wrote {report.written} images, skipped {report.skipped} complete ones "
         f"in {report.seconds:.1f} s; list: {report.list_file}"

@@ -29,8 +29,11 @@ SMALL = SynthConfig(width=160, height=120)
 
 
 def _digest(folder):
-    return {p.relative_to(folder).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
-            for p in sorted(folder.rglob("*")) if p.is_file()}
+    return {
+        p.relative_to(folder).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in sorted(folder.rglob("*"))
+        if p.is_file()
+    }
 
 
 @pytest.fixture(scope="module")
@@ -87,7 +90,7 @@ def test_meta_mask_and_label_agree(written):
         ids = set(np.unique(mask).tolist()) - {255}
         assert ids == {int(row[0]) for row in meta}  # meta lists exactly the objects of the mask
         labelled = {int(row[0]): int(row[1]) for row in meta if row[1] != "0"}
-        assert dict(zip(label["instance_ids"], label["class_ids"])) == labelled
+        assert dict(zip(label["instance_ids"], label["class_ids"], strict=True)) == labelled
         assert label["model_list"] == [row[2] for row in meta if row[1] != "0"]
         for n, iid in enumerate(label["instance_ids"]):
             v, u = np.nonzero(mask == iid)
@@ -111,7 +114,9 @@ def test_generate_resumes_and_never_trusts_a_half_written_image(tmp_path):
     assert not is_complete(victim)
     report = generate(tmp_path, "val", 4, seed=0, config=SMALL)
     assert (report.written, report.skipped) == (2, 2)
-    np.testing.assert_array_equal(read_sample(victim, camera=SMALL.intrinsics).image, render_scene(SMALL, "val", 1, 0).image)
+    np.testing.assert_array_equal(
+        read_sample(victim, camera=SMALL.intrinsics).image, render_scene(SMALL, "val", 1, 0).image
+    )
     with pytest.raises(InputError, match="other options"):
         generate(tmp_path, "val", 4, seed=1, config=SMALL)
     with pytest.raises(InputError, match="other options"):
@@ -158,7 +163,9 @@ def test_cli_writes_resumes_and_previews(tmp_path, capsys):
     assert main(["synth", "--preview", str(png), "--images", "2", "--size", "96x72", "--categories", "mug,can"]) == 0
     img = cv2.imread(str(png))
     assert img.shape == (2 * 240, 3 * 320, 3)  # two rows of 320 px panels at the 4:3 aspect
-    assert preview(tmp_path / "p.png", dataclasses.replace(SMALL, width=64, height=48), count=1, thumb_width=64).is_file()
+    assert preview(
+        tmp_path / "p.png", dataclasses.replace(SMALL, width=64, height=48), count=1, thumb_width=64
+    ).is_file()
 
 
 def test_cli_errors_are_one_line(tmp_path, capsys):

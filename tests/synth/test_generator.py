@@ -112,7 +112,11 @@ def test_same_arguments_give_identical_scenes_and_splits_differ():
     assert a.image.tobytes() == b.image.tobytes()
     assert a.instance_map.tobytes() == b.instance_map.tobytes()
     assert np.array_equal(a.nocs, b.nocs, equal_nan=True) and np.array_equal(a.depth, b.depth)
-    for other in (render_scene(SMALL, "val", 4, 7), render_scene(SMALL, "train", 5, 7), render_scene(SMALL, "train", 4, 8)):
+    for other in (
+        render_scene(SMALL, "val", 4, 7),
+        render_scene(SMALL, "train", 5, 7),
+        render_scene(SMALL, "train", 4, 8),
+    ):
         assert other.image.tobytes() != a.image.tobytes()
     names = {i.model_name for i in a.instances}
     assert len(names) == len(a.instances) and all(" " not in n for n in names)
@@ -170,10 +174,22 @@ def test_sensor_effects_flag_and_custom_camera():
 
 #: (field, bad value) pairs; every one must raise InputError naming the field.
 BAD_OPTIONS = [
-    ("width", 4), ("height", 0.5), ("objects", (0, 3)), ("objects", (5, 2)), ("distractors", (-1, 2)),
-    ("category_weights", (1, 1)), ("category_weights", (0, 0, 0, 0, 0, 0)), ("repeat_prob", 1.5),
-    ("elevation_deg", (10, 95)), ("distance_m", (0.0, 1.0)), ("roll_deg", -1), ("shadows", 1),
-    ("sensor_effects", "yes"), ("min_visible_pixels", 0), ("handle_min_fraction", 2.0), ("clutter", (0, 99)),
+    ("width", 4),
+    ("height", 0.5),
+    ("objects", (0, 3)),
+    ("objects", (5, 2)),
+    ("distractors", (-1, 2)),
+    ("category_weights", (1, 1)),
+    ("category_weights", (0, 0, 0, 0, 0, 0)),
+    ("repeat_prob", 1.5),
+    ("elevation_deg", (10, 95)),
+    ("distance_m", (0.0, 1.0)),
+    ("roll_deg", -1),
+    ("shadows", 1),
+    ("sensor_effects", "yes"),
+    ("min_visible_pixels", 0),
+    ("handle_min_fraction", 2.0),
+    ("clutter", (0, 99)),
     ("camera", Camera(500.0, 500.0, 320.0, 240.0, 640, 480)),
 ]
 
@@ -186,7 +202,13 @@ def test_config_rejects_bad_values_naming_the_field(name, value):
 
 def test_config_defaults_and_round_trip():
     cfg = SynthConfig()
-    assert (cfg.width, cfg.height, cfg.objects, cfg.elevation_deg, cfg.distance_m) == (640, 480, (1, 8), (15.0, 75.0), (0.4, 1.5))
+    assert (cfg.width, cfg.height, cfg.objects, cfg.elevation_deg, cfg.distance_m) == (
+        640,
+        480,
+        (1, 8),
+        (15.0, 75.0),
+        (0.4, 1.5),
+    )
     assert cfg.intrinsics.fx == 591.0125 and cfg.intrinsics.cy == 244.11084  # REAL275 (PAPER_NOTES E.3)
     assert SMALL.intrinsics.fx == pytest.approx(591.0125 / 4)
     assert SynthConfig.from_dict(cfg.to_dict()) == cfg

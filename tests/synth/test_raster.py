@@ -88,7 +88,9 @@ def test_rasterize_shared_edges_leave_no_crack():
 
 
 def test_rasterize_closed_mesh_culling_does_not_change_the_image():
-    cyl = revolve([Section((0.0, 0.3), (0.0, 0.0)), Section((0.3, 0.3), (0.0, 0.5)), Section((0.3, 0.0), (0.5, 0.5))], 24)
+    cyl = revolve(
+        [Section((0.0, 0.3), (0.0, 0.0)), Section((0.3, 0.3), (0.0, 0.5)), Section((0.3, 0.0), (0.5, 0.5))], 24
+    )
     c, s = np.cos(0.6), np.sin(0.6)
     R = np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
     P = cyl.vertices @ R.T + [0.05, -0.1, 2.0]
@@ -116,8 +118,10 @@ def test_rasterize_nearest_wins_and_face_order_does_not_matter():
 def test_rasterize_degenerate_inputs_give_empty_fragments():
     assert len(rasterize(np.zeros((0, 3)), np.zeros((0, 3), int), K16, 16, 16)) == 0
     # behind the camera, edge-on, and outside the image
-    P = np.array([[0, 0, -1], [1, 0, -1], [0, 1, -1], [0, 0, 2], [0, 1, 2], [0, 0, 3], [50, 50, 1], [51, 50, 1], [50, 51, 1]],
-                 float)
+    P = np.array(
+        [[0, 0, -1], [1, 0, -1], [0, 1, -1], [0, 0, 2], [0, 1, 2], [0, 0, 3], [50, 50, 1], [51, 50, 1], [50, 51, 1]],
+        float,
+    )
     assert len(rasterize(P, [[0, 1, 2], [3, 4, 5], [6, 8, 7]], K16, 16, 16, cull_backfaces=False)) == 0
 
 

@@ -24,7 +24,9 @@ def _normals_agree(mesh):
 
 def test_revolve_cylinder_volume_is_the_polygon_prism():
     n = 32
-    cyl = revolve([Section((0.0, 1.0), (0.0, 0.0)), Section((1.0, 1.0), (0.0, 2.0)), Section((1.0, 0.0), (2.0, 2.0))], n)
+    cyl = revolve(
+        [Section((0.0, 1.0), (0.0, 0.0)), Section((1.0, 1.0), (0.0, 2.0)), Section((1.0, 0.0), (2.0, 2.0))], n
+    )
     polygon_area = 0.5 * n * np.sin(2 * np.pi / n)
     assert _signed_volume(cyl) == pytest.approx(2.0 * polygon_area, rel=1e-12)  # positive: outward winding
     assert _normals_agree(cyl)
@@ -33,9 +35,21 @@ def test_revolve_cylinder_volume_is_the_polygon_prism():
 
 def test_revolve_shell_has_an_inside_that_faces_inwards():
     # open cup: outside up, rim, inside down; the inside normals point to the axis
-    cup = revolve([Section((0.0, 1.0), (0.0, 0.0)), Section((1.0, 1.0), (0.0, 1.0)), Section((1.0, 0.9), (1.0, 1.0)),
-                   Section((0.9, 0.9), (1.0, 0.1)), Section((0.9, 0.0), (0.1, 0.1))], 48)
-    inner = (np.abs(np.hypot(cup.vertices[:, 0], cup.vertices[:, 2]) - 0.9) < 1e-9) & (cup.vertices[:, 1] > 0.2) & (cup.vertices[:, 1] < 0.95)
+    cup = revolve(
+        [
+            Section((0.0, 1.0), (0.0, 0.0)),
+            Section((1.0, 1.0), (0.0, 1.0)),
+            Section((1.0, 0.9), (1.0, 1.0)),
+            Section((0.9, 0.9), (1.0, 0.1)),
+            Section((0.9, 0.0), (0.1, 0.1)),
+        ],
+        48,
+    )
+    inner = (
+        (np.abs(np.hypot(cup.vertices[:, 0], cup.vertices[:, 2]) - 0.9) < 1e-9)
+        & (cup.vertices[:, 1] > 0.2)
+        & (cup.vertices[:, 1] < 0.95)
+    )
     radial = cup.vertices[inner][:, [0, 2]]
     assert np.all(np.einsum("ij,ij->i", cup.normals[inner][:, [0, 2]], radial) < 0)
     assert _signed_volume(cup) > 0 and _normals_agree(cup)

@@ -11,6 +11,7 @@ text-like marks are real glyphs drawn with ``cv2.putText`` (Hershey fonts, no fo
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import cv2
@@ -21,6 +22,7 @@ from ...errors import InputError, describe
 
 __all__ = [
     "Material",
+    "pick",
     "to_linear",
     "random_color",
     "solid",
@@ -70,13 +72,31 @@ class Material:
 
 
 def to_linear(srgb: NDArray[np.floating]) -> NDArray[np.float32]:
-    """sRGB in [0, 1] -> linear RGB (gamma 2.2 approximation).
+    """SRGB in [0, 1] -> linear RGB (gamma 2.2 approximation).
 
     Example:
         >>> to_linear(np.array([1.0, 0.5, 0.0])).round(4)
         array([1.    , 0.2176, 0.    ], dtype=float32)
     """
     return np.power(np.clip(np.asarray(srgb, dtype=np.float32), 0.0, 1.0), np.float32(2.2))
+
+
+def pick(rng: np.random.Generator, options: Sequence[str], p: Sequence[float] | None = None) -> str:
+    """One of ``options``, with probabilities ``p`` (relative weights; uniform when None).
+
+    Uses a single ``rng.random()`` draw (``Generator.choice`` with ``p`` is slow for this).
+
+    Example:
+        >>> pick(np.random.default_rng(0), ["a", "b"], [0.0, 1.0])
+        'b'
+    """
+    w = [1.0] * len(options) if p is None else [float(x) for x in p]
+    x = rng.random() * sum(w)
+    for option, wi in zip(options, w, strict=True):
+        if x < wi:
+            return str(option)
+        x -= wi
+    return str(options[-1])
 
 
 def random_color(rng: np.random.Generator, kind: str = "any") -> NDArray[np.float32]:
@@ -91,15 +111,16 @@ def random_color(rng: np.random.Generator, kind: str = "any") -> NDArray[np.floa
         (3,) float32 sRGB.
     """
     if kind == "any":
-        kind = str(rng.choice(["vivid", "muted", "neutral", "dark", "light"], p=[0.3, 0.25, 0.2, 0.1, 0.15]))
+        kind = pick(rng, ["vivid", "muted", "neutral", "dark", "light"], [0.3, 0.25, 0.2, 0.1, 0.15])
     if kind == "vivid":
         h, s, v = rng.uniform(0, 1), rng.uniform(0.55, 1.0), rng.uniform(0.5, 1.0)
     elif kind == "muted":
         h, s, v = rng.uniform(0, 1), rng.uniform(0.15, 0.55), rng.uniform(0.3, 0.9)
     elif kind == "neutral":
-        h, s, v = rng.uniform(0.05, 0.15), rng.uniform(0.0, 0.15), rng.choice([rng.uniform(0.05, 0.25), rng.uniform(0.4, 0.95)])
+        h, s = rng.uniform(0.05, 0.15), rng.uniform(0.0, 0.15)
+        v = rng.uniform(0.1, 0.3) if rng.random() < 0.5 else rng.uniform(0.4, 0.95)
     elif kind == "dark":
-        h, s, v = rng.uniform(0, 1), rng.uniform(0.0, 0.6), rng.uniform(0.04, 0.25)
+        h, s, v = rng.uniform(0, 1), rng.uniform(0.0, 0.6), rng.uniform(0.08, 0.28)
     elif kind == "light":
         h, s, v = rng.uniform(0, 1), rng.uniform(0.0, 0.3), rng.uniform(0.8, 1.0)
     elif kind == "wood":
@@ -163,8 +184,8 @@ def stripes(c1: NDArray[np.float32], c2: NDArray[np.float32], rng: np.random.Gen
     soft = rng.uniform(0.0, 0.08)
     x = np.linspace(0.0, n, 128, endpoint=False) % 1.0
     t = np.clip((x - duty) / max(soft, 1e-3) + 0.5, 0.0, 1.0) if soft > 0 else (x >= duty).astype(np.float64)
-    t = t.astype(np.float32)
-    img = np.repeat(t[:, None], 8, axis=1) if along == "v" else np.repeat(t[None, :], 8, axis=0)
+    t32 = np.asarray(t, dtype=np.float32)
+    img: F32 = np.repeat(t32[:, None], 8, axis=1) if along == "v" else np.repeat(t32[None, :], 8, axis=0)
     return to_linear(_mix(c1, c2, img))
 
 
@@ -227,7 +248,7 @@ def label(base: NDArray[np.float32], rng: np.random.Generator, shape: tuple[int,
     img[:] = _u8(base)
     for _ in range(int(rng.integers(0, 3))):  # colour bands / blocks
         y0 = int(rng.integers(0, h - 4))
-        y1 = int(min(h, y0 + rng.integers(4, max(5, h // 2))))
+        y1 = min(h, y0 + int(rng.integers(4, max(5, h // 2))))
         x0, x1 = (0, w) if rng.random() < 0.6 else sorted(int(x) for x in rng.integers(0, w, 2))
         img[y0:y1, x0 : x1 + 1] = _u8(random_color(rng))
     ink = random_color(rng, "dark") if float(base.mean()) > 0.45 else random_color(rng, "light")
@@ -303,11 +324,10 @@ def cloth(rng: np.random.Generator, shape: tuple[int, int] = (128, 128)) -> F32:
 def tiles(rng: np.random.Generator, shape: tuple[int, int] = (128, 128)) -> F32:
     """Square tiles with grout lines (floors, kitchen tables)."""
     h, w = shape
-    c1 = random_color(rng, str(rng.choice(["neutral", "light", "muted"])))
+    c1 = random_color(rng, pick(rng, ["neutral", "light", "muted"]))
     grout = c1 * np.float32(rng.uniform(0.4, 0.8))
     n = int(rng.integers(1, 4))
-    img = noise_texture(c1, c1 * np.float32(0.85), rng)
-    img = cv2.resize(img, (w, h))
+    img = np.asarray(cv2.resize(noise_texture(c1, c1 * np.float32(0.85), rng), (w, h)), np.float32)
     g = to_linear(grout)
     for i in range(n + 1):
         p = min(h - 2, i * h // n)
@@ -319,7 +339,7 @@ def tiles(rng: np.random.Generator, shape: tuple[int, int] = (128, 128)) -> F32:
 def marble(rng: np.random.Generator, shape: tuple[int, int] = (256, 256)) -> F32:
     """Marble / stone: veins from a sine of warped noise."""
     h, w = shape
-    c1 = random_color(rng, str(rng.choice(["light", "neutral", "dark"])))
+    c1 = random_color(rng, pick(rng, ["light", "neutral", "dark"]))
     c2 = random_color(rng, "neutral")
     yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
     n = value_noise(rng, shape, 4, 4)
@@ -359,7 +379,7 @@ def display(rng: np.random.Generator) -> F32:
         for _ in range(int(rng.integers(1, 6))):
             xa, xb = sorted(int(x) for x in rng.integers(b, w - b, 2))
             ya, yb = sorted(int(y) for y in rng.integers(b, h - b, 2))
-            img[ya:yb, xa:xb] = random_color(rng, str(rng.choice(["light", "any"])))
+            img[ya:yb, xa:xb] = random_color(rng, pick(rng, ["light", "any"]))
             img[ya : min(yb, ya + 4), xa:xb] = random_color(rng)
     return to_linear(img)
 
@@ -367,7 +387,7 @@ def display(rng: np.random.Generator) -> F32:
 def wall(rng: np.random.Generator, shape: tuple[int, int] = (256, 256)) -> F32:
     """A wall: paint (plain, noisy or striped wallpaper) with posters, frames and shelves as clutter."""
     h, w = shape
-    c1 = random_color(rng, str(rng.choice(["light", "muted"], p=[0.6, 0.4])))
+    c1 = random_color(rng, pick(rng, ["light", "muted"], [0.6, 0.4]))
     c1 = np.maximum(c1, np.float32(0.45) * c1.max() / max(float(c1.max()), 1e-6)).astype(np.float32)
     if float(c1.max()) < 0.5:
         c1 = (c1 * np.float32(0.5 / max(float(c1.max()), 0.05))).astype(np.float32)
@@ -392,7 +412,7 @@ def wall(rng: np.random.Generator, shape: tuple[int, int] = (256, 256)) -> F32:
                 img[max(0, ya - bh) : ya, x : x + bw] = to_linear(random_color(rng))
                 x += bw + int(rng.integers(0, 4))
         else:  # window / door frame
-            img[ya : ya + ph, xa : xa + pw] = to_linear(random_color(rng, str(rng.choice(["light", "dark"]))))
+            img[ya : ya + ph, xa : xa + pw] = to_linear(random_color(rng, pick(rng, ["light", "dark"])))
     return img.astype(np.float32)
 
 
@@ -410,11 +430,11 @@ def object_texture(rng: np.random.Generator, base: NDArray[np.float32] | None = 
     p = np.array([0.38, 0.14, 0.05, 0.07, 0.14, 0.22])
     if not allow_label:
         p[-1] = 0.0
-    kind = kinds[int(rng.choice(len(kinds), p=p / p.sum()))]
+    kind = pick(rng, kinds, p.tolist())
     if kind == "solid":
         return solid(c1, rng)
     if kind == "stripes":
-        return stripes(c1, c2, rng, str(rng.choice(["u", "v"])))
+        return stripes(c1, c2, rng, pick(rng, ["u", "v"]))
     if kind == "checker":
         return checker(c1, c2, rng)
     if kind == "dots":
@@ -429,7 +449,8 @@ def sample_texture(texture: F32, u: NDArray[np.floating], v: NDArray[np.floating
 
     Args:
         texture: (h, w, 3) float32.
-        u, v: (P,) texture coordinates; u in [0, 1) wraps, v in [0, 1] (row 0 at v = 0).
+        u: (P,) texture coordinate along the width; wraps around (period 1).
+        v: (P,) texture coordinate along the height, in [0, 1] (row 0 at v = 0); clamped.
 
     Returns:
         (P, 3) float32 values.
@@ -449,5 +470,7 @@ def sample_texture(texture: F32, u: NDArray[np.floating], v: NDArray[np.floating
     my = np.zeros(rows * cols, np.float32)
     mx[:n] = (np.asarray(u) % 1.0) * w - 0.5
     my[:n] = np.clip(np.asarray(v) * h - 0.5, 0.0, h - 1.0)
-    out = cv2.remap(texture, mx.reshape(rows, cols), my.reshape(rows, cols), cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
-    return out.reshape(-1, 3)[:n]
+    out = cv2.remap(
+        texture, mx.reshape(rows, cols), my.reshape(rows, cols), cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP
+    )
+    return np.asarray(out, np.float32).reshape(-1, 3)[:n]

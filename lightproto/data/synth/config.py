@@ -81,11 +81,13 @@ class SynthConfig:
         self._pair("distractors", 0, 64, integer=True)
         self._pair("clutter", 0, 16, integer=True)
         if self.objects[1] + self.distractors[1] > 254:
-            raise InputError(f"objects + distractors must fit 254 instance ids, got {self.objects[1] + self.distractors[1]}")
+            raise InputError(
+                f"objects + distractors must fit 254 instance ids, got {self.objects[1] + self.distractors[1]}"
+            )
         w = tuple(self.category_weights)
         if len(w) != len(CATEGORIES):
             raise InputError(f"category_weights must have {len(CATEGORIES)} entries {list(CATEGORIES)}, got {len(w)}")
-        for name, v in zip(CATEGORIES, w):
+        for name, v in zip(CATEGORIES, w, strict=True):
             check_range(f"category_weights[{name}]", v, 0.0, None)
         if not sum(float(v) for v in w) > 0:
             raise InputError(f"category_weights must have a positive entry, got {list(w)}")

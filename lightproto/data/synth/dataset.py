@@ -84,10 +84,16 @@ def write_scene(prefix: str | os.PathLike[str], scene: SynthScene) -> None:
         sizes=np.array([i.size for i in t]).reshape(-1, 3),
         handle_visible=np.array([i.handle_visible for i in t], dtype=bool),
         nocs=scene.nocs,
-        depth=scene.depth,
+        depth=_depth_mm(scene.depth),
         distractor_ids=np.array([i.instance_id for i in u], dtype=np.int64),
         distractor_models=[i.model_name for i in u],
     )
+
+
+def _depth_mm(depth: np.ndarray) -> np.ndarray:
+    """Float metres -> REAL-style uint16 millimetres (rounded, clipped to the uint16 range)."""
+    mm = np.clip(depth * np.float32(1000.0) + np.float32(0.5), 0.0, 65535.0)
+    return mm.astype(np.uint16)
 
 
 def to_nocs_sample(scene: SynthScene) -> NOCSSample:

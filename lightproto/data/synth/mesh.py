@@ -84,11 +84,15 @@ def _oriented(vertices: F64, normals: F64, faces: NDArray[np.int64]) -> tuple[ND
 
     Returns the kept faces, re-wound, and the (F,) mask of the faces kept.
     """
-    a, b, c = vertices[faces[:, 0]], vertices[faces[:, 1]], vertices[faces[:, 2]]
-    g = np.cross(b - a, c - a)
-    area2 = np.linalg.norm(g, axis=1)
-    ref = normals[faces].sum(axis=1)
-    keep = area2 > 1e-12
+    a = vertices[faces[:, 0]]
+    e1, e2 = vertices[faces[:, 1]] - a, vertices[faces[:, 2]] - a
+    g = np.empty_like(e1)
+    g[:, 0] = e1[:, 1] * e2[:, 2] - e1[:, 2] * e2[:, 1]
+    g[:, 1] = e1[:, 2] * e2[:, 0] - e1[:, 0] * e2[:, 2]
+    g[:, 2] = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
+    area2 = np.einsum("ij,ij->i", g, g)
+    ref = normals[faces[:, 0]] + normals[faces[:, 1]] + normals[faces[:, 2]]
+    keep = area2 > 1e-24
     faces = faces[keep]
     flip = np.einsum("ij,ij->i", g[keep], ref[keep]) < 0
     faces[flip] = faces[flip][:, [0, 2, 1]]
@@ -319,7 +323,7 @@ def merge(meshes: Sequence[Mesh]) -> Mesh:
         np.concatenate([m.normals for m in meshes]),
         np.concatenate([m.uv for m in meshes]),
         np.concatenate([m.ao for m in meshes]),
-        np.concatenate([m.faces + o for m, o in zip(meshes, offs)]),
+        np.concatenate([m.faces + o for m, o in zip(meshes, offs[:-1], strict=True)]),
         np.concatenate([m.parts for m in meshes]),
     )
 

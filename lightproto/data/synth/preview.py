@@ -65,8 +65,15 @@ def _draw_boxes(image: NDArray[np.uint8], scene: SynthScene) -> NDArray[np.uint8
         col = cv2.cvtColor(np.array([[[int(h * 180), 220, 255]]], np.uint8), cv2.COLOR_HSV2RGB)[0, 0]
         q = np.rint(uv * 4).astype(np.int64)
         for a, b in _BOX_EDGES:
-            cv2.line(img, tuple(int(x) for x in q[a]), tuple(int(x) for x in q[b]), tuple(int(c) for c in col), 1,
-                     cv2.LINE_AA, 2)
+            cv2.line(
+                img,
+                tuple(int(x) for x in q[a]),
+                tuple(int(x) for x in q[b]),
+                tuple(int(c) for c in col),
+                1,
+                cv2.LINE_AA,
+                2,
+            )
     return img
 
 

@@ -110,7 +110,8 @@ def rasterize(
         faces: (F, 3) int vertex indices; with ``cull_backfaces`` they must be wound
             counter-clockwise seen from outside (outward normal by the right-hand rule).
         K: (3, 3) intrinsics or a Camera, full-image pixels.
-        height, width: image size in pixels.
+        height: image height in pixels.
+        width: image width in pixels.
         near: faces with a vertex at ``Z <= near`` are dropped (no clipping; the scenes
             keep every object well in front of the camera).
         cull_backfaces: drop faces whose outward side faces away from the camera centre.

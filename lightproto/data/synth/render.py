@@ -68,7 +68,9 @@ def _camera_rays(layout: SceneLayout) -> tuple[F64, F64]:
     return xs, ys
 
 
-def _gather_objects(layout: SceneLayout) -> tuple[F64, NDArray[np.int64], F32, NDArray[np.int64], NDArray[np.int64], NDArray[np.int64], list[Material]]:
+def _gather_objects(
+    layout: SceneLayout,
+) -> tuple[F64, NDArray[np.int64], F32, NDArray[np.int64], NDArray[np.int64], NDArray[np.int64], list[Material]]:
     """All object meshes in the camera frame.
 
     Returns vertices (V, 3), faces (F, 3), per-vertex attributes (V, 9) float32 = camera
@@ -121,14 +123,15 @@ def _blinn_phong(normal: F32, view: F32, L: F32, material: Material) -> F32:
     return np.float32(material.specular) * ndh ** np.float32(material.shininess)
 
 
-def _shade_objects(
-    layout: SceneLayout, materials: list[Material], mat: NDArray[np.int64], at: F32, rays: F32
-) -> F32:
+def _shade_objects(layout: SceneLayout, materials: list[Material], mat: NDArray[np.int64], at: F32, rays: F32) -> F32:
     """Linear RGB of object fragments: ambient + Lambert + Blinn-Phong + metal reflections, per material."""
     light = layout.light
     L = (layout.rotation @ light.direction).astype(np.float32)
     up = (layout.rotation @ np.array([0.0, 1.0, 0.0])).astype(np.float32)
     sky, ground, lc = (x.astype(np.float32) for x in (light.sky, light.ground, light.color))
+    Lf = (layout.rotation @ light.fill_direction).astype(np.float32)
+    fc = light.fill_color.astype(np.float32)
+    fill = bool(np.any(fc > 0))
     out = np.empty((len(mat), 3), np.float32)
     for m, sel in _groups(mat, len(materials)):
         material = materials[m]
@@ -142,6 +145,8 @@ def _shade_objects(
         ndl = np.clip(normal @ L, 0.0, None)
         hemi = (0.5 + 0.5 * (normal @ up))[:, None]
         amb = (ground + (sky - ground) * hemi) * ao
+        if fill:
+            amb = amb + np.clip(normal @ Lf, 0.0, None)[:, None] * fc
         col = albedo * (amb + ndl[:, None] * lc)
         metal = np.float32(material.metallic)
         if metal > 0:
@@ -160,7 +165,9 @@ def _shade_objects(
     return out
 
 
-def _plane_inverse_depth(layout: SceneLayout, n_w: tuple[float, float, float], c_w: float, xs: F64, ys: F64) -> tuple[F32, float]:
+def _plane_inverse_depth(
+    layout: SceneLayout, n_w: tuple[float, float, float], c_w: float, xs: F64, ys: F64
+) -> tuple[F32, float]:
     """``(m . r) / e`` over the image for the world plane ``n . X = c``, and ``e``.
 
     With ``m = R n`` and ``e = c + m . t`` (camera frame: ``m . X = e``), a camera ray
@@ -189,8 +196,14 @@ def _background_depth(layout: SceneLayout, xs: F64, ys: F64, surfaces: bool) -> 
     front) and hits it when that entry comes before every exit through an inside plane.
     """
     x0, x1, y0, y1, z0, z1 = layout.room.bounds
-    room = ((3, (1.0, 0.0, 0.0), x1), (4, (-1.0, 0.0, 0.0), -x0), (2, (0.0, -1.0, 0.0), -y0),
-            (7, (0.0, 1.0, 0.0), y1), (5, (0.0, 0.0, 1.0), z1), (6, (0.0, 0.0, -1.0), -z0))
+    room = (
+        (3, (1.0, 0.0, 0.0), x1),
+        (4, (-1.0, 0.0, 0.0), -x0),
+        (2, (0.0, -1.0, 0.0), -y0),
+        (7, (0.0, 1.0, 0.0), y1),
+        (5, (0.0, 0.0, 1.0), z1),
+        (6, (0.0, 0.0, -1.0), -z0),
+    )
     qs = [_plane_inverse_depth(layout, n, c, xs, ys)[0] for _, n, c in room]
     inv = qs[0].copy()
     for q in qs[1:]:
@@ -200,8 +213,14 @@ def _background_depth(layout: SceneLayout, xs: F64, ys: F64, surfaces: bool) -> 
         ids = np.array([sid for sid, _, _ in room], np.uint8)
         surf = ids[np.argmax(np.stack(qs), axis=0)]
     tx0, tx1, tz0, tz1 = layout.room.table
-    slab = (((0.0, 1.0, 0.0), 0.0), ((0.0, -1.0, 0.0), layout.room.table_thickness),
-            ((1.0, 0.0, 0.0), tx1), ((-1.0, 0.0, 0.0), -tx0), ((0.0, 0.0, 1.0), tz1), ((0.0, 0.0, -1.0), -tz0))
+    slab = (
+        ((0.0, 1.0, 0.0), 0.0),
+        ((0.0, -1.0, 0.0), layout.room.table_thickness),
+        ((1.0, 0.0, 0.0), tx1),
+        ((-1.0, 0.0, 0.0), -tx0),
+        ((0.0, 0.0, 1.0), tz1),
+        ((0.0, 0.0, -1.0), -tz0),
+    )
     entry: F32 | None = None
     exit_: F32 | None = None
     top: F32 | None = None
@@ -281,8 +300,14 @@ def _shade_background(
             ndl = np.full(len(p), max(0.0, float(n_w @ light.direction)), np.float32)
             hemi = np.float32(0.5 + 0.5 * float(n_w @ up))
             normal_c = np.broadcast_to((layout.rotation @ n_w).astype(np.float32), (len(p), 3))
-        amb = light.ground + (light.sky - light.ground) * hemi
-        amb = (amb * _BOUNCE).astype(np.float32)[None, :]
+        amb_w = (light.ground + (light.sky - light.ground) * float(hemi)) * _BOUNCE
+        amb = amb_w.astype(np.float32)[None, :]
+        if n_w is None:
+            amb = amb + np.clip(normals @ light.fill_direction.astype(np.float32), 0.0, None)[
+                :, None
+            ] * light.fill_color.astype(np.float32)
+        else:
+            amb = amb + (max(0.0, float(n_w @ light.fill_direction)) * light.fill_color).astype(np.float32)[None, :]
         direct = ndl
         if sid == 0 and cast is not None and contact is not None:
             direct = ndl * (1.0 - np.float32(light.shadow_strength) * cast.reshape(-1)[p])
@@ -340,25 +365,26 @@ def _shadow_maps(layout: SceneLayout, h_out: int, w_out: int, H: int, W: int) ->
             sigma = max(0.5, sig_m * cam.fx / depth / s)
             blurred = cv2.GaussianBlur(layer.astype(np.float32) * np.float32(1 / 255), (0, 0), sigma)
             np.maximum(mask, blurred, out=mask)
-    cast = cv2.resize(cast, (w_out, h_out), interpolation=cv2.INTER_LINEAR)
-    contact = cv2.resize(contact, (w_out, h_out), interpolation=cv2.INTER_LINEAR)
-    return cast, contact
+    return (
+        np.asarray(cv2.resize(cast, (w_out, h_out), interpolation=cv2.INTER_LINEAR), np.float32),
+        np.asarray(cv2.resize(contact, (w_out, h_out), interpolation=cv2.INTER_LINEAR), np.float32),
+    )
 
 
 def _sensor(img: F32, H: int, W: int, rng: np.random.Generator) -> F32:
     """Exposure, white balance, vignetting and blur on the linear image (H*W, 3)."""
     gain = float(np.exp(rng.uniform(np.log(0.7), np.log(1.4))))
     wb = 1.0 + rng.normal(0.0, 0.04, 3)
-    img = img * (gain * wb).astype(np.float32)[None, :]
+    img = img * (gain * wb).astype(np.float32)[None, :]  # float32 times float32
     k = rng.uniform(0.0, 0.35)
     if k > 0.02:
         yy = (np.arange(H, dtype=np.float32) - H / 2) / (H / 2)
         xx = (np.arange(W, dtype=np.float32) - W / 2) / (W / 2)
         vig = 1.0 - np.float32(k) * (0.5 * (xx[None, :] ** 2 + yy[:, None] ** 2))
-        img = img * vig.reshape(-1, 1)
+        img = img * vig.reshape(-1, 1).astype(np.float32)
     sigma = rng.uniform(0.0, 1.1)
     if sigma > 0.3:
-        img = cv2.GaussianBlur(img.reshape(H, W, 3), (0, 0), sigma).reshape(-1, 3)
+        img = np.asarray(cv2.GaussianBlur(img.reshape(H, W, 3), (0, 0), sigma), np.float32).reshape(-1, 3)
     return img
 
 
@@ -397,12 +423,33 @@ def _background_image(layout: SceneLayout, H: int, W: int, shadows: bool) -> F32
     s = _BACKGROUND_DOWNSCALE
     h, w = -(-H // s), -(-W // s)
     cam = layout.camera
-    xs = (np.arange(w) * s + (s - 1) / 2.0 - cam.cx) / cam.fx
-    ys = (np.arange(h) * s + (s - 1) / 2.0 - cam.cy) / cam.fy
+    xs = ((np.arange(w) * s + (s - 1) / 2.0 - cam.cx) / cam.fx).astype(np.float64)
+    ys = ((np.arange(h) * s + (s - 1) / 2.0 - cam.cy) / cam.fy).astype(np.float64)
     depth, surf = _background_depth(layout, xs, ys, surfaces=True)
     cast, contact = _shadow_maps(layout, h, w, H, W) if shadows else (None, None)
     img = _shade_background(layout, np.arange(h * w), depth, surf, xs, ys, cast, contact).reshape(h, w, 3)
-    return cv2.resize(img, (W, H), interpolation=cv2.INTER_LINEAR) if s > 1 else img
+    return np.asarray(cv2.resize(img, (W, H), interpolation=cv2.INTER_LINEAR), np.float32) if s > 1 else img
+
+
+def _soften_edges(img: F32, surface_id: NDArray[np.int32], H: int, W: int) -> F32:
+    """Blend pixels on object and part boundaries with their 3x3 mean: a cheap stand-in for anti-aliasing.
+
+    Only the colour changes; the instance map, NOCS and depth keep one surface per pixel.
+    """
+    sid = surface_id.reshape(H, W)
+    edge = np.zeros((H, W), bool)
+    d = sid[:, 1:] != sid[:, :-1]
+    edge[:, 1:] |= d
+    edge[:, :-1] |= d
+    d = sid[1:] != sid[:-1]
+    edge[1:] |= d
+    edge[:-1] |= d
+    rgb = img.reshape(H, W, 3)
+    soft = cv2.blur(rgb, (3, 3))
+    idx = np.flatnonzero(edge)
+    out = img.copy()
+    out[idx] = np.float32(0.4) * img[idx] + np.float32(0.6) * soft.reshape(-1, 3)[idx]
+    return out
 
 
 def render_layout(layout: SceneLayout, sensor_effects: bool, shadows: bool, rng: np.random.Generator) -> RenderedLayout:
@@ -442,6 +489,7 @@ def render_layout(layout: SceneLayout, sensor_effects: bool, shadows: bool, rng:
         part_map[pix] = fpart[faces]
         nocs[pix] = at[:, 6:9]
 
+    img = _soften_edges(img, obj_map * 64 + part_map, H, W)
     if sensor_effects:
         img = _sensor(img, H, W, rng)
         image = _encode(img, H, W, rng)

@@ -82,6 +82,9 @@ class Lighting:
         ground: (3,) ambient light from below.
         shadow_strength: darkening of the table in full shadow, in [0, 1].
         softness: penumbra width on the table, metres.
+        fill_direction: (3,) unit vector toward a second, weaker light without shadows
+            or highlights (a window, a lamp).
+        fill_color: (3,) its colour times intensity (zero when there is none).
     """
 
     direction: F64
@@ -90,6 +93,8 @@ class Lighting:
     ground: F64
     shadow_strength: float
     softness: float
+    fill_direction: F64
+    fill_color: F64
 
 
 @dataclass(frozen=True, eq=False)
@@ -142,14 +147,12 @@ def look_at(eye: F64, target: F64, roll_rad: float = 0.0) -> tuple[F64, F64]:
 
 
 def _sample_categories(config: SynthConfig, rng: np.random.Generator, n: int) -> list[str]:
-    w = np.asarray(config.category_weights, dtype=np.float64)
-    p = w / w.sum()
     cats: list[str] = []
     for _ in range(n):
         if cats and rng.random() < config.repeat_prob:
             cats.append(cats[int(rng.integers(0, len(cats)))])
         else:
-            cats.append(CATEGORIES[int(rng.choice(len(CATEGORIES), p=p))])
+            cats.append(ap.pick(rng, CATEGORIES, config.category_weights))
     return cats
 
 
@@ -163,7 +166,13 @@ def _footprint(model: ObjectModel, yaw: float, center: F64) -> F64:
 
 
 def _overlap(a: F64, b: F64) -> bool:
-    """Separating-axis test of two convex quads (4, 2)."""
+    """Separating-axis test of two convex quads (4, 2), after a cheap bounding-circle test."""
+    ax, az = (a[0] + a[2]) / 2.0  # quads from _footprint: the centre is the mean of opposite corners
+    bx, bz = (b[0] + b[2]) / 2.0
+    ra = math.hypot(*(a[0] - (ax, az)))
+    rb = math.hypot(*(b[0] - (bx, bz)))
+    if math.hypot(ax - bx, az - bz) > ra + rb:
+        return False
     for poly in (a, b):
         edges = np.roll(poly, -1, axis=0) - poly
         normals = np.stack([-edges[:, 1], edges[:, 0]], axis=1)
@@ -196,14 +205,23 @@ def _room_materials(rng: np.random.Generator) -> tuple[tuple[ap.Material, ...], 
     edge = ap.Material((top * np.float32(rng.uniform(0.5, 0.9))).astype(np.float32), specular=0.1, shininess=10.0)
     fk = rng.random()
     small = (128, 128)
-    floor_tex = (ap.wood(rng, small) if fk < 0.4 else ap.tiles(rng, small) if fk < 0.7 else ap.cloth(rng, small)
-                 if fk < 0.85 else ap.marble(rng, small))
+    floor_tex = (
+        ap.wood(rng, small)
+        if fk < 0.4
+        else ap.tiles(rng, small)
+        if fk < 0.7
+        else ap.cloth(rng, small)
+        if fk < 0.85
+        else ap.marble(rng, small)
+    )
     floor = ap.Material(floor_tex, specular=float(rng.uniform(0.0, 0.3)), shininess=20.0)
     walls = []
     base = ap.wall(rng, small)
     for _ in range(4):
         tex = base if rng.random() < 0.6 else ap.wall(rng, small)
-        walls.append(ap.Material((tex * np.float32(rng.uniform(0.8, 1.1))).astype(np.float32), specular=0.02, shininess=5.0))
+        walls.append(
+            ap.Material((tex * np.float32(rng.uniform(0.8, 1.1))).astype(np.float32), specular=0.02, shininess=5.0)
+        )
     ceiling = ap.Material(ap.solid(ap.random_color(rng, "light"), rng, 0.05), specular=0.0, shininess=1.0)
     tiles = (
         float(rng.uniform(0.3, 1.5)),
@@ -225,7 +243,13 @@ def _sample_light(rng: np.random.Generator) -> Lighting:
     amb = rng.uniform(0.15, 0.45)
     sky = amb * np.array([1.0 - 0.05 * warm, 1.0, 1.0 + 0.08 * warm])
     ground = sky * rng.uniform(0.4, 0.8)
-    return Lighting(d, color, sky, ground, float(rng.uniform(0.35, 0.85)), float(rng.uniform(0.004, 0.03)))
+    fel = math.radians(rng.uniform(10.0, 70.0))
+    faz = az + math.pi + rng.uniform(-1.5, 1.5)  # mostly from the other side
+    fd = np.array([math.cos(fel) * math.sin(faz), math.sin(fel), math.cos(fel) * math.cos(faz)])
+    fill = (
+        color * rng.uniform(0.0, 0.4) * (1.0 + 0.1 * rng.uniform(-1.0, 1.0, 3)) if rng.random() < 0.7 else np.zeros(3)
+    )
+    return Lighting(d, color, sky, ground, float(rng.uniform(0.35, 0.85)), float(rng.uniform(0.004, 0.03)), fd, fill)
 
 
 def _ray_to_table(camera: Camera, R: F64, center: F64, u: float, v: float) -> F64 | None:
@@ -274,15 +298,19 @@ def sample_layout(config: SynthConfig, rng: np.random.Generator) -> SceneLayout:
         radius = float(np.linalg.norm(m.extent)) / 2.0
         for attempt in range(_PLACE_TRIES):
             yaw = rng.uniform(0.0, 2 * math.pi)
-            if rank == 0 and attempt < 8:
-                p = target.copy()
-            else:
-                p = _ray_to_table(cam, R, eye, rng.uniform(0.05, 0.95) * W, rng.uniform(0.12, 0.97) * H)
-                if p is None:
+            hit = target.copy() if rank == 0 and attempt < 8 else None
+            if hit is None:
+                hit = _ray_to_table(cam, R, eye, rng.uniform(0.05, 0.95) * W, rng.uniform(0.12, 0.97) * H)
+                if hit is None:
                     continue
+            p = hit
             foot = _footprint(m, yaw, p[[0, 2]])
-            if not (np.all(foot[:, 0] > table[0]) and np.all(foot[:, 0] < table[1])
-                    and np.all(foot[:, 1] > table[2]) and np.all(foot[:, 1] < table[3])):
+            if not (
+                np.all(foot[:, 0] > table[0])
+                and np.all(foot[:, 0] < table[1])
+                and np.all(foot[:, 1] > table[2])
+                and np.all(foot[:, 1] < table[3])
+            ):
                 continue
             centre = np.array([p[0], m.extent[1] / 2.0, p[2]])
             if np.linalg.norm(centre - eye) < radius + _CAMERA_CLEARANCE:

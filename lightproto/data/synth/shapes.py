@@ -77,7 +77,9 @@ class ObjectModel:
         return e / np.linalg.norm(e)
 
 
-def _centred(category: str | None, kind: str, mesh: Mesh, materials: list[ap.Material], handle: int | None = None) -> ObjectModel:
+def _centred(
+    category: str | None, kind: str, mesh: Mesh, materials: list[ap.Material], handle: int | None = None
+) -> ObjectModel:
     lo, hi = mesh.bounds()
     m = mesh.transformed(np.eye(3), -(lo + hi) / 2.0)
     if m.num_parts > len(materials):
@@ -96,12 +98,16 @@ def _matte(rng: np.random.Generator, tex: ap.F32) -> ap.Material:
 def _metal(rng: np.random.Generator, color: np.ndarray | None = None) -> ap.Material:
     c = ap.random_color(rng, "metal") if color is None else color
     return ap.Material(
-        ap.solid(c, rng, 0.04), specular=float(rng.uniform(0.5, 0.9)), shininess=float(rng.uniform(40, 200)),
+        ap.solid(c, rng, 0.04),
+        specular=float(rng.uniform(0.5, 0.9)),
+        shininess=float(rng.uniform(40, 200)),
         metallic=float(rng.uniform(0.6, 1.0)),
     )
 
 
-def _arc(c: tuple[float, float], radius: float, a0: float, a1: float, n: int) -> tuple[tuple[float, ...], tuple[float, ...]]:
+def _arc(
+    c: tuple[float, float], radius: float, a0: float, a1: float, n: int
+) -> tuple[tuple[float, ...], tuple[float, ...]]:
     a = np.linspace(a0, a1, n)
     return tuple(c[0] + radius * np.cos(a)), tuple(c[1] + radius * np.sin(a))
 
@@ -155,9 +161,14 @@ def make_bottle(rng: np.random.Generator, segments: int = 40) -> ObjectModel:
     mesh = revolve(sections, segments)
     glass = rng.random()
     if glass < 0.35:  # glass: green, brown, clear-ish, blue
-        tint = [ap.random_color(rng, "vivid") * 0.5, np.array([0.35, 0.2, 0.08]), np.array([0.75, 0.8, 0.8])][int(rng.integers(0, 3))]
-        body = ap.Material(ap.solid(np.asarray(tint, np.float32), rng, 0.1), specular=float(rng.uniform(0.6, 1.0)),
-                           shininess=float(rng.uniform(80, 300)))
+        tint = [ap.random_color(rng, "vivid") * 0.5, np.array([0.35, 0.2, 0.08]), np.array([0.75, 0.8, 0.8])][
+            int(rng.integers(0, 3))
+        ]
+        body = ap.Material(
+            ap.solid(np.asarray(tint, np.float32), rng, 0.1),
+            specular=float(rng.uniform(0.6, 1.0)),
+            shininess=float(rng.uniform(80, 300)),
+        )
     else:  # plastic
         body = _glossy(rng, ap.object_texture(rng, allow_label=False), 0.3, 0.8)
     lab = _glossy(rng, ap.label(ap.random_color(rng), rng), 0.05, 0.4) if rng.random() < 0.8 else body
@@ -200,7 +211,7 @@ def make_bowl(rng: np.random.Generator, segments: int = 48) -> ObjectModel:
     mesh = revolve(sections, segments)
     outer_tex = ap.object_texture(rng, allow_label=False)
     same = rng.random() < 0.5
-    inner_tex = outer_tex if same else ap.solid(ap.random_color(rng, str(rng.choice(["light", "any"]))), rng)
+    inner_tex = outer_tex if same else ap.solid(ap.random_color(rng, ap.pick(rng, ["light", "any"])), rng)
     outer = _glossy(rng, outer_tex, 0.15, 0.6)
     inner = _glossy(rng, inner_tex, 0.15, 0.6)
     rim = inner if rng.random() < 0.5 else outer
@@ -233,11 +244,19 @@ def make_can(rng: np.random.Generator, segments: int = 40) -> ObjectModel:
     mesh = revolve(sections, segments)
     rim = _metal(rng)
     if rng.random() < 0.75:
-        body = ap.Material(ap.label(ap.random_color(rng), rng), specular=float(rng.uniform(0.3, 0.8)),
-                           shininess=float(rng.uniform(30, 150)), metallic=float(rng.uniform(0.0, 0.4)))
+        body = ap.Material(
+            ap.label(ap.random_color(rng), rng),
+            specular=float(rng.uniform(0.3, 0.8)),
+            shininess=float(rng.uniform(30, 150)),
+            metallic=float(rng.uniform(0.0, 0.4)),
+        )
     else:
-        body = ap.Material(ap.object_texture(rng), specular=float(rng.uniform(0.4, 0.9)),
-                           shininess=float(rng.uniform(30, 150)), metallic=float(rng.uniform(0.3, 0.9)))
+        body = ap.Material(
+            ap.object_texture(rng),
+            specular=float(rng.uniform(0.4, 0.9)),
+            shininess=float(rng.uniform(30, 150)),
+            metallic=float(rng.uniform(0.3, 0.9)),
+        )
     return _centred("can", "can", mesh, [rim, body])
 
 
@@ -294,7 +313,11 @@ def make_mug(rng: np.random.Generator, segments: int = 40) -> ObjectModel:
     mesh = merge([body, handle])
     outer_tex = ap.object_texture(rng)
     outer = _glossy(rng, outer_tex, 0.2, 0.7)
-    inner = outer if rng.random() < 0.4 else _glossy(rng, ap.solid(ap.random_color(rng, str(rng.choice(["light", "any"]))), rng))
+    inner = (
+        outer
+        if rng.random() < 0.4
+        else _glossy(rng, ap.solid(ap.random_color(rng, ap.pick(rng, ["light", "any"])), rng))
+    )
     rim = inner if rng.random() < 0.6 else outer
     hcol = outer if rng.random() < 0.7 else _glossy(rng, ap.solid(ap.random_color(rng), rng))
     return _centred("mug", "mug", mesh, [outer, rim, inner, hcol], handle=3)
@@ -318,13 +341,23 @@ def make_laptop(rng: np.random.Generator) -> ObjectModel:
     Rx = np.array([[1.0, 0.0, 0.0], [0.0, np.cos(phi), -np.sin(phi)], [0.0, np.sin(phi), np.cos(phi)]])
     screen = screen.transformed(Rx, [0.0, tb, -D / 2 + ts])
     mesh = merge([base, screen])
-    shell_c = ap.random_color(rng, str(rng.choice(["metal", "dark", "neutral", "any"], p=[0.4, 0.3, 0.2, 0.1])))
+    shell_c = ap.random_color(rng, ap.pick(rng, ["metal", "dark", "neutral", "any"], [0.4, 0.3, 0.2, 0.1]))
     metallic = float(rng.uniform(0.3, 0.8)) if rng.random() < 0.5 else 0.0
-    shell = ap.Material(ap.solid(shell_c, rng, 0.05), specular=float(rng.uniform(0.2, 0.6)),
-                        shininess=float(rng.uniform(20, 80)), metallic=metallic)
-    deck = ap.Material(ap.keyboard(rng, shell_c), specular=shell.specular * 0.6, shininess=shell.shininess, metallic=metallic * 0.5)
-    disp = ap.Material(ap.display(rng), specular=float(rng.uniform(0.3, 0.9)), shininess=float(rng.uniform(60, 250)),
-                       emission=float(rng.uniform(0.0, 0.6)))
+    shell = ap.Material(
+        ap.solid(shell_c, rng, 0.05),
+        specular=float(rng.uniform(0.2, 0.6)),
+        shininess=float(rng.uniform(20, 80)),
+        metallic=metallic,
+    )
+    deck = ap.Material(
+        ap.keyboard(rng, shell_c), specular=shell.specular * 0.6, shininess=shell.shininess, metallic=metallic * 0.5
+    )
+    disp = ap.Material(
+        ap.display(rng),
+        specular=float(rng.uniform(0.3, 0.9)),
+        shininess=float(rng.uniform(60, 250)),
+        emission=float(rng.uniform(0.0, 0.6)),
+    )
     return _centred("laptop", "laptop", mesh, [shell, deck, disp])
 
 
@@ -366,22 +399,35 @@ def make_camera(rng: np.random.Generator, segments: int = 32) -> ObjectModel:
         meshes.append(box([hw, hh, hd], [lx, Hb + hh / 2 - 0.001, 0.0], parts=0))
     br = rng.uniform(0.004, 0.007)
     bh = rng.uniform(0.002, 0.005)
-    button = revolve([Section((0.0, br), (0.0, 0.0), 3), Section((br, br), (0.0, bh), 3), Section((br, 0.0), (bh, bh), 3)], 16)
+    button = revolve(
+        [Section((0.0, br), (0.0, 0.0), 3), Section((br, br), (0.0, bh), 3), Section((br, 0.0), (bh, bh), 3)], 16
+    )
     meshes.append(button.transformed(np.eye(3), [-W * rng.uniform(0.25, 0.4), Hb - 0.001, T * rng.uniform(-0.2, 0.2)]))
     if rng.random() < 0.6:  # grip on the -x side of the front
         gw, gd = W * rng.uniform(0.12, 0.22), rng.uniform(0.006, 0.02)
         meshes.append(box([gw, Hb * 0.9, gd], [-W / 2 + gw / 2, Hb * 0.47, T / 2 + gd / 2 - 0.001], parts=3))
     mesh = merge(meshes)
-    body_c = ap.random_color(rng, str(rng.choice(["dark", "metal", "neutral", "any"], p=[0.5, 0.25, 0.15, 0.1])))
-    body = ap.Material(ap.noise_texture(body_c, body_c * np.float32(0.8), rng) if rng.random() < 0.5 else ap.solid(body_c, rng),
-                       specular=float(rng.uniform(0.1, 0.5)), shininess=float(rng.uniform(10, 60)),
-                       metallic=float(rng.uniform(0.3, 0.9)) if rng.random() < 0.25 else 0.0)
-    barrel_c = ap.random_color(rng, str(rng.choice(["dark", "metal"])))
-    barrel = ap.Material(ap.solid(barrel_c, rng), specular=float(rng.uniform(0.2, 0.6)), shininess=float(rng.uniform(20, 80)),
-                         metallic=float(rng.uniform(0.0, 0.8)))
-    glass = ap.Material(ap.solid(np.array(rng.uniform(0.02, 0.12, 3), np.float32), rng), specular=0.95,
-                        shininess=float(rng.uniform(100, 400)), metallic=0.3)
-    detail = _glossy(rng, ap.solid(ap.random_color(rng, str(rng.choice(["dark", "metal", "vivid"]))), rng))
+    body_c = ap.random_color(rng, ap.pick(rng, ["dark", "metal", "neutral", "any"], [0.5, 0.25, 0.15, 0.1]))
+    body = ap.Material(
+        ap.noise_texture(body_c, body_c * np.float32(0.8), rng) if rng.random() < 0.5 else ap.solid(body_c, rng),
+        specular=float(rng.uniform(0.1, 0.5)),
+        shininess=float(rng.uniform(10, 60)),
+        metallic=float(rng.uniform(0.3, 0.9)) if rng.random() < 0.25 else 0.0,
+    )
+    barrel_c = ap.random_color(rng, ap.pick(rng, ["dark", "metal"]))
+    barrel = ap.Material(
+        ap.solid(barrel_c, rng),
+        specular=float(rng.uniform(0.2, 0.6)),
+        shininess=float(rng.uniform(20, 80)),
+        metallic=float(rng.uniform(0.0, 0.8)),
+    )
+    glass = ap.Material(
+        ap.solid(np.array(rng.uniform(0.02, 0.12, 3), np.float32), rng),
+        specular=0.95,
+        shininess=float(rng.uniform(100, 400)),
+        metallic=0.3,
+    )
+    detail = _glossy(rng, ap.solid(ap.random_color(rng, ap.pick(rng, ["dark", "metal", "vivid"])), rng))
     ring = ap.Material(ap.stripes(barrel_c * np.float32(0.6), barrel_c, rng, "u"), specular=0.2, shininess=20.0)
     return _centred("camera", "camera", mesh, [body, barrel, glass, detail, ring])
 
@@ -398,19 +444,22 @@ def _dist_material(rng: np.random.Generator) -> ap.Material:
 
 def make_distractor(rng: np.random.Generator) -> ObjectModel:
     """An unlabelled object unlike the six categories: box, book stack, ball, fruit, torus, cone, tube or flat slab."""
-    kind = str(rng.choice(["box", "books", "ball", "fruit", "torus", "cone", "tube", "slab"],
-                          p=[0.2, 0.1, 0.12, 0.13, 0.1, 0.1, 0.13, 0.12]))
+    kind = ap.pick(
+        rng,
+        ["box", "books", "ball", "fruit", "torus", "cone", "tube", "slab"],
+        [0.2, 0.1, 0.12, 0.13, 0.1, 0.1, 0.13, 0.12],
+    )
     mat = _dist_material(rng)
     if kind == "box":
         s = rng.uniform([0.04, 0.02, 0.04], [0.22, 0.16, 0.22])
         mesh = box(s, [0.0, s[1] / 2, 0.0])
     elif kind == "books":
-        meshes, y, mats = [], 0.0, []
+        meshes, height, mats = [], 0.0, []
         for i in range(int(rng.integers(2, 5))):
             s = rng.uniform([0.12, 0.012, 0.16], [0.25, 0.05, 0.30])
             c = rng.uniform(-0.02, 0.02, 2)
-            meshes.append(box(s, [c[0], y + s[1] / 2, c[1]], parts=i))
-            y += s[1]
+            meshes.append(box(s, [c[0], height + s[1] / 2, c[1]], parts=i))
+            height += s[1]
             mats.append(_glossy(rng, ap.object_texture(rng), 0.0, 0.3))
         return _centred(None, kind, merge(meshes), mats)
     elif kind == "ball":
@@ -425,7 +474,9 @@ def make_distractor(rng: np.random.Generator) -> ObjectModel:
         rr[0] = rr[-1] = 0.0
         yy[-1] -= r * rng.uniform(0.0, 0.15)
         mesh = revolve([Section(tuple(np.abs(rr)), tuple(yy), 0)], 28)
-        mat = _glossy(rng, ap.noise_texture(ap.random_color(rng, "vivid"), ap.random_color(rng, "vivid"), rng), 0.2, 0.7)
+        mat = _glossy(
+            rng, ap.noise_texture(ap.random_color(rng, "vivid"), ap.random_color(rng, "vivid"), rng), 0.2, 0.7
+        )
     elif kind == "torus":
         R, r = rng.uniform(0.03, 0.07), rng.uniform(0.008, 0.025)
         x, y = _arc((R, r), r, -np.pi / 2, 3 * np.pi / 2, 14)
@@ -433,7 +484,9 @@ def make_distractor(rng: np.random.Generator) -> ObjectModel:
     elif kind == "cone":
         r, h = rng.uniform(0.02, 0.06), rng.uniform(0.04, 0.15)
         rt = r * rng.uniform(0.0, 0.3)
-        mesh = revolve([Section((0.0, r), (0.0, 0.0), 0), Section((r, rt), (0.0, h), 0), Section((rt, 0.0), (h, h), 0)], 24)
+        mesh = revolve(
+            [Section((0.0, r), (0.0, 0.0), 0), Section((r, rt), (0.0, h), 0), Section((rt, 0.0), (h, h), 0)], 24
+        )
     elif kind == "tube":  # lying on its side along x: a marker, a rolling pin, a tube
         r, L = rng.uniform(0.007, 0.03), rng.uniform(0.08, 0.22)
         m = revolve([Section((0.0, r), (0.0, 0.0), 0), Section((r, r), (0.0, L), 0), Section((r, 0.0), (L, L), 0)], 20)
@@ -441,18 +494,22 @@ def make_distractor(rng: np.random.Generator) -> ObjectModel:
     else:  # slab: phone, remote, tablet, coaster
         s = rng.uniform([0.05, 0.006, 0.1], [0.2, 0.02, 0.28])
         mesh = box(s, [0.0, s[1] / 2, 0.0], parts=[0, 0, 1, 0, 0, 0])
-        return _centred(None, kind, mesh, [mat, _glossy(rng, ap.display(rng) if rng.random() < 0.5 else ap.object_texture(rng))])
+        return _centred(
+            None, kind, mesh, [mat, _glossy(rng, ap.display(rng) if rng.random() < 0.5 else ap.object_texture(rng))]
+        )
     return _centred(None, kind, mesh, [mat])
 
 
 def make_clutter(rng: np.random.Generator) -> ObjectModel:
     """A large background object standing on the floor: cabinet, shelf block, chair-like box stack or bin."""
-    kind = str(rng.choice(["cabinet", "stack", "bin"], p=[0.5, 0.3, 0.2]))
+    kind = ap.pick(rng, ["cabinet", "stack", "bin"], [0.5, 0.3, 0.2])
     if kind == "cabinet":
         s = rng.uniform([0.4, 0.5, 0.3], [1.2, 1.8, 0.6])
         mesh = box(s, [0.0, s[1] / 2, 0.0], parts=[0, 0, 0, 0, 1, 0])
-        mats = [_matte(rng, ap.wood(rng) if rng.random() < 0.5 else ap.solid(ap.random_color(rng), rng)),
-                _matte(rng, ap.wall(rng, (128, 128)))]
+        mats = [
+            _matte(rng, ap.wood(rng) if rng.random() < 0.5 else ap.solid(ap.random_color(rng), rng)),
+            _matte(rng, ap.wall(rng, (128, 128))),
+        ]
         return _centred(None, kind, mesh, mats)
     if kind == "stack":
         meshes, y = [], 0.0
@@ -462,19 +519,23 @@ def make_clutter(rng: np.random.Generator) -> ObjectModel:
             y += s[1]
         return _centred(None, kind, merge(meshes), [_matte(rng, ap.object_texture(rng))])
     r, h = rng.uniform(0.12, 0.3), rng.uniform(0.3, 0.8)
-    mesh = revolve([Section((0.0, r * 0.85), (0.0, 0.0), 0), Section((r * 0.85, r), (0.0, h), 0), Section((r, 0.0), (h, h), 0)], 24)
+    mesh = revolve(
+        [Section((0.0, r * 0.85), (0.0, 0.0), 0), Section((r * 0.85, r), (0.0, h), 0), Section((r, 0.0), (h, h), 0)], 24
+    )
     return _centred(None, kind, mesh, [_matte(rng, ap.object_texture(rng))])
 
 
 #: Category name -> generator ``f(rng) -> ObjectModel`` (the six NOCS categories).
-SHAPE_MAKERS: Mapping[str, Callable[[np.random.Generator], ObjectModel]] = MappingProxyType({
-    "bottle": make_bottle,
-    "bowl": make_bowl,
-    "camera": make_camera,
-    "can": make_can,
-    "laptop": make_laptop,
-    "mug": make_mug,
-})
+SHAPE_MAKERS: Mapping[str, Callable[[np.random.Generator], ObjectModel]] = MappingProxyType(
+    {
+        "bottle": make_bottle,
+        "bowl": make_bowl,
+        "camera": make_camera,
+        "can": make_can,
+        "laptop": make_laptop,
+        "mug": make_mug,
+    }
+)
 
 
 def make_object(category: str, rng: np.random.Generator) -> ObjectModel:
