@@ -76,6 +76,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-sensor-effects", action="store_true", help="no noise, blur, exposure or vignetting")
     parser.add_argument("--no-shadows", action="store_true", help="no shadows on the table")
     parser.add_argument(
+        "--mug-frame",
+        choices=("box", "axis"),
+        default="box",
+        help="mug origin: the tight box centre (default) or the body axis with a symmetric box (REAL275's labels)",
+    )
+    parser.add_argument(
         "--preview",
         metavar="PNG",
         default=None,
@@ -110,6 +116,7 @@ def _config(args: argparse.Namespace) -> Any:
         category_weights=weights,
         sensor_effects=not args.no_sensor_effects,
         shadows=not args.no_shadows,
+        mug_frame=args.mug_frame,
     )
 
 

@@ -74,7 +74,7 @@ def test_files_read_back_with_the_ground_truth_within_quantisation(written):
             err = np.linalg.norm(X_obj - sample.scales[n] * sample.nocs[m], axis=1)
             # 1 mm depth steps and 1/255 NOCS steps (at most 0.5/255 * scale per axis)
             bound = 0.0005 * 1.8 + np.sqrt(3) * 0.5 / 255 * sample.scales[n] + 1e-4
-            assert err.max() < bound and np.median(err) < 0.002, (err.max(), bound)
+            assert err.max() < bound and np.percentile(err, 95) < 0.002, (err.max(), bound)  # 2 mm
             checked += 1
     assert checked >= 4
 

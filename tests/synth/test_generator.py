@@ -31,7 +31,8 @@ def _backproject(scene, mask):
 
 def test_depth_and_pose_give_the_nocs_map(scenes):
     n = 0
-    for s in scenes:
+    axis = dataclasses.replace(SMALL, mug_frame="axis", category_weights=(0, 0, 0, 0, 0, 1))
+    for s in scenes + [render_scene(axis, "test", i, 0) for i in range(2)]:
         for inst in s.targets:
             m = s.instance_map == inst.instance_id
             X_obj = (_backproject(s, m) - inst.translation) @ inst.rotation  # R^T (X - t)
@@ -191,6 +192,7 @@ BAD_OPTIONS = [
     ("handle_min_fraction", 2.0),
     ("clutter", (0, 99)),
     ("camera", Camera(500.0, 500.0, 320.0, 240.0, 640, 480)),
+    ("mug_frame", "handle"),
 ]
 
 

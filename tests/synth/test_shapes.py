@@ -140,6 +140,20 @@ def test_mug_handle_points_along_plus_x():
         assert m.extent[0] > m.extent[2]
 
 
+def test_mug_axis_frame_puts_the_origin_on_the_body_axis():
+    box_mug = make_object("mug", np.random.default_rng(9))
+    axis_mug = make_object("mug", np.random.default_rng(9), mug_frame="axis")
+    body = np.unique(axis_mug.mesh.faces[axis_mug.mesh.parts != axis_mug.handle_part])
+    bv = axis_mug.mesh.vertices[body]
+    r = np.hypot(bv[:, 0], bv[:, 2])
+    assert bv[:, 0].min() == pytest.approx(-r.max())  # the body is centred on x = 0, z = 0
+    assert axis_mug.extent[0] == pytest.approx(2 * axis_mug.mesh.vertices[:, 0].max())  # box symmetric about the axis
+    assert axis_mug.extent[0] > box_mug.extent[0] and axis_mug.extent[1] == pytest.approx(box_mug.extent[1])
+    assert np.all(np.abs(axis_mug.mesh.vertices / axis_mug.scale) <= 0.5 + 1e-12)
+    with pytest.raises(InputError, match="frame"):
+        make_object("mug", np.random.default_rng(0), mug_frame="handle")
+
+
 def test_laptop_display_faces_plus_z_and_hinge_runs_along_x():
     rng = np.random.default_rng(6)
     for _ in range(5):

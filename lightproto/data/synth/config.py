@@ -46,6 +46,9 @@ class SynthConfig:
             a target with no visible pixel is not written at all.
         handle_min_fraction: a mug's handle counts as visible when its visible pixels
             are at least this fraction of the mug's visible pixels (and at least 3).
+        mug_frame: "box" centres mugs on their tight box like every other object;
+            "axis" puts the origin on the body axis with a box symmetric about it
+            (object-deformnet's REAL275 / CAMERA25 mug labels, shared/PAPER_NOTES.md E.4).
     """
 
     width: int = 640
@@ -63,6 +66,7 @@ class SynthConfig:
     sensor_effects: bool = True
     min_visible_pixels: int = 32
     handle_min_fraction: float = 0.02
+    mug_frame: str = "box"
 
     def __post_init__(self) -> None:
         check_range("width", self.width, 8, 8192, integer=True)
@@ -102,6 +106,8 @@ class SynthConfig:
         check_range("min_visible_pixels", self.min_visible_pixels, 1, None, integer=True)
         object.__setattr__(self, "min_visible_pixels", int(self.min_visible_pixels))
         check_range("handle_min_fraction", self.handle_min_fraction, 0.0, 1.0)
+        if self.mug_frame not in ("box", "axis"):
+            raise InputError(f"mug_frame must be 'box' or 'axis', got {self.mug_frame!r}")
 
     def _pair(self, name: str, low: float, high: float, integer: bool = False) -> None:
         v = getattr(self, name)

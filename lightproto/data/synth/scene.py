@@ -285,7 +285,7 @@ def sample_layout(config: SynthConfig, rng: np.random.Generator) -> SceneLayout:
 
     n_t = int(rng.integers(config.objects[0], config.objects[1] + 1))
     n_d = int(rng.integers(config.distractors[0], config.distractors[1] + 1))
-    models = [make_object(c, rng) for c in _sample_categories(config, rng, n_t)]
+    models = [make_object(c, rng, config.mug_frame) for c in _sample_categories(config, rng, n_t)]
     models += [make_distractor(rng) for _ in range(n_d)]
     roles = ["target"] * n_t + ["distractor"] * n_d
     area = np.array([m.extent[0] * m.extent[2] for m in models])

@@ -11,9 +11,11 @@ bottle        revolved about y (symmetric): body, shoulder, neck, cap; some with
 bowl          revolved about y (symmetric): foot ring, outer wall, rounded rim, inside.
 can           revolved about y (symmetric): bottom dome, chamfers, body, rim, recessed lid.
 mug           revolved body about y, open with an inside; the handle points along **+x**
-              (object-deformnet's mug convention: the body is centred on the axis and
-              the handle extends toward +x); body axis at x = -handle reach / 2 after
-              centring on the box.
+              (as in object-deformnet's mug relabelling, where the handle extends toward
+              +x of the body axis). By default centred on the tight box, so the body
+              axis is at x = -handle reach / 2; ``SynthConfig(mug_frame="axis")`` keeps
+              the origin on the body axis with a box symmetric about it, as REAL275's
+              preprocessed labels have it.
 laptop        base in the xz plane with the keyboard on top (+y); the hinge runs along
               **x** at the back (-z) edge; the display faces **+z** (the user sits at +z)
               and opens 70-135 deg from the keyboard.
@@ -43,15 +45,18 @@ __all__ = ["ObjectModel", "make_object", "make_distractor", "make_clutter", "SHA
 
 @dataclass(frozen=True, eq=False)
 class ObjectModel:
-    """One procedural object, centred on its tight box, with its materials.
+    """One procedural object in its canonical frame, with its materials.
 
     Attributes:
         category: a name of ``CATEGORIES``, or None for a distractor / clutter object.
         kind: the generator that made it ("bottle", ..., "box", "ball", ...).
-        mesh: the :class:`Mesh` in metres, centred on its axis-aligned box (NOCS frame).
+        mesh: the :class:`Mesh` in metres, in the NOCS frame: centred on its axis-aligned
+            box (a mug made with ``frame="axis"`` is centred on its body axis instead).
         materials: one :class:`Material` per part of the mesh.
         handle_part: the part index of a mug's handle, else None.
-        extent: (3,) float64 metres, box extents along object x, y, z (from the mesh).
+        extent: (3,) float64 metres, the box extents along object x, y, z:
+            ``2 * max |vertex|`` per axis (object-deformnet's ``size``), i.e. the tight box
+            for a model centred on its box, the box symmetric about the axis otherwise.
     """
 
     category: str | None
@@ -63,7 +68,7 @@ class ObjectModel:
 
     def __post_init__(self) -> None:
         lo, hi = self.mesh.bounds()
-        object.__setattr__(self, "extent", hi - lo)
+        object.__setattr__(self, "extent", 2.0 * np.maximum(np.abs(lo), np.abs(hi)))
 
     @property
     def scale(self) -> float:
@@ -78,10 +83,19 @@ class ObjectModel:
 
 
 def _centred(
-    category: str | None, kind: str, mesh: Mesh, materials: list[ap.Material], handle: int | None = None
+    category: str | None,
+    kind: str,
+    mesh: Mesh,
+    materials: list[ap.Material],
+    handle: int | None = None,
+    keep_x: bool = False,
 ) -> ObjectModel:
+    """The model centred on its box (along y and z only with ``keep_x``: x = 0 stays the origin)."""
     lo, hi = mesh.bounds()
-    m = mesh.transformed(np.eye(3), -(lo + hi) / 2.0)
+    shift = -(lo + hi) / 2.0
+    if keep_x:
+        shift[0] = 0.0
+    m = mesh.transformed(np.eye(3), shift)
     if m.num_parts > len(materials):
         raise InputError(f"{kind}: mesh has {m.num_parts} parts but {len(materials)} materials")
     return ObjectModel(category, kind, m, tuple(materials), handle)
@@ -263,8 +277,20 @@ def make_can(rng: np.random.Generator, segments: int = 40) -> ObjectModel:
 # ----------------------------------------------------------------------------- mug
 
 
-def make_mug(rng: np.random.Generator, segments: int = 40) -> ObjectModel:
-    """A mug: open body with an inside and a handle along +x; 70-115 mm wide, 70-120 mm tall."""
+def make_mug(rng: np.random.Generator, segments: int = 40, frame: str = "box") -> ObjectModel:
+    """A mug: open body with an inside and a handle along +x; 70-115 mm wide, 70-120 mm tall.
+
+    Args:
+        rng: the generator.
+        segments: angular segments of the body.
+        frame: "box" centres the mug on its tight box (the body axis is then at
+            x = -handle reach / 2); "axis" keeps the origin on the body axis with a box
+            symmetric about it (``size = 2 max |x|``), object-deformnet's relabelling of the
+            REAL275 / CAMERA25 mugs (shared/PAPER_NOTES.md E.4), under which a mug with a
+            hidden handle has an unambiguous translation.
+    """
+    if frame not in ("box", "axis"):
+        raise InputError(f"frame must be 'box' or 'axis', got {frame!r}")
     Rb = rng.uniform(0.035, 0.056)
     Rt = Rb * rng.uniform(0.9, 1.15)
     h = rng.uniform(0.07, 0.12)
@@ -320,7 +346,7 @@ def make_mug(rng: np.random.Generator, segments: int = 40) -> ObjectModel:
     )
     rim = inner if rng.random() < 0.6 else outer
     hcol = outer if rng.random() < 0.7 else _glossy(rng, ap.solid(ap.random_color(rng), rng))
-    return _centred("mug", "mug", mesh, [outer, rim, inner, hcol], handle=3)
+    return _centred("mug", "mug", mesh, [outer, rim, inner, hcol], handle=3, keep_x=frame == "axis")
 
 
 # ----------------------------------------------------------------------------- laptop
@@ -538,12 +564,13 @@ SHAPE_MAKERS: Mapping[str, Callable[[np.random.Generator], ObjectModel]] = Mappi
 )
 
 
-def make_object(category: str, rng: np.random.Generator) -> ObjectModel:
+def make_object(category: str, rng: np.random.Generator, mug_frame: str = "box") -> ObjectModel:
     """A random instance of a NOCS category, centred on its box in the canonical frame.
 
     Args:
         category: one of ``CATEGORIES``.
         rng: the generator (all randomness comes from it).
+        mug_frame: the origin of mugs, "box" or "axis" (see :func:`make_mug`).
 
     Returns:
         The :class:`ObjectModel`.
@@ -558,4 +585,6 @@ def make_object(category: str, rng: np.random.Generator) -> ObjectModel:
     """
     if category not in SHAPE_MAKERS:
         raise InputError(f"category must be one of {list(CATEGORIES)}, got {category!r}")
+    if category == "mug":
+        return make_mug(rng, frame=mug_frame)
     return SHAPE_MAKERS[category](rng)
