@@ -10,6 +10,7 @@ This module imports numpy only, so that :mod:`lightproto.solvers` works without 
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
@@ -115,6 +116,31 @@ class Camera:
         check_range("fov_deg", fov_deg, 0.0, 180.0, low_open=True, high_open=True)
         f = 0.5 * width / math.tan(math.radians(fov_deg) / 2.0)
         return cls(f, f, (width - 1) / 2.0, (height - 1) / 2.0, int(width), int(height))
+
+    @classmethod
+    def from_exif(cls, path: str | os.PathLike[str], image_size: tuple[int, int] | None = None) -> Camera:
+        """The camera of a photo from its EXIF focal length (35 mm equivalent, as phones record it).
+
+        ``f_px = f35 * diagonal_px / 43.27`` (the 35 mm-equivalent focal length refers to the
+        diagonal of a 36 x 24 mm frame), with a centred principal point and the image size
+        after EXIF orientation; see :func:`lightproto.imageio.camera_from_exif`.
+
+        Args:
+            path: a JPEG or PNG file.
+            image_size: (width, height) if the image was resized after it was taken.
+
+        Raises:
+            InputError: if the file is unreadable or records no usable focal length
+                (then use :meth:`from_fov`).
+        """
+        from .imageio import camera_from_exif
+
+        cam = camera_from_exif(path, image_size)
+        if cam is None:
+            raise InputError(
+                f"path {str(path)!r} has no usable EXIF focal length; use Camera.from_fov(width, height, fov_deg)"
+            )
+        return cam
 
     def resized(self, width: int, height: int) -> Camera:
         """The same camera for the image resized to ``width`` x ``height`` pixels.

@@ -457,3 +457,18 @@ def test_guess_camera_default_fov():
         guess_camera(640, 480, fov_deg=180.0)
     with pytest.raises(InputError, match="width"):
         guess_camera(0, 480)
+
+
+def test_camera_from_exif_classmethod(tmp_path):
+    from lightproto import Camera, InputError
+
+    rgb = quadrant_image(30, 40)
+    path = tmp_path / "phone.jpg"
+    path.write_bytes(jpeg_with_exif(encode(rgb), phone_tiff(f35=26, px=40, py=30)))
+    cam = Camera.from_exif(path)
+    assert (cam.width, cam.height) == (40, 30)
+    assert cam.fx == pytest.approx(26 * np.hypot(40, 30) / np.hypot(36, 24), rel=1e-3)
+    bare = tmp_path / "bare.jpg"
+    bare.write_bytes(encode(rgb))
+    with pytest.raises(InputError, match="from_fov"):
+        Camera.from_exif(bare)
