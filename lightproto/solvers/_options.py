@@ -1,0 +1,55 @@
+"""Validation shared by the solver options dataclasses: a bounds table per class.
+
+Each options class lists its numeric fields in a ``BOUNDS`` table of :class:`Interval`
+entries, its boolean fields in ``FLAGS`` and its string fields in ``CHOICES``;
+``__post_init__`` calls :func:`validate_options`. The tables are data, so a test can walk
+them and generate a bad value for every field (STYLE.md §3.4).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any, NamedTuple
+
+from ..errors import InputError, check_range, describe
+
+__all__ = ["Interval", "validate_options"]
+
+
+class Interval(NamedTuple):
+    """Allowed values of one numeric option field."""
+
+    low: float | None = None
+    high: float | None = None
+    low_open: bool = False
+    high_open: bool = False
+    integer: bool = False
+    optional: bool = False  # None is allowed
+
+
+def validate_options(
+    obj: Any,
+    bounds: Mapping[str, Interval],
+    flags: tuple[str, ...] = (),
+    choices: Mapping[str, tuple[str, ...]] | None = None,
+) -> None:
+    """Check every listed field of a frozen options dataclass; coerce integers to int.
+
+    Raises:
+        InputError: naming the first field that is out of its bounds, not a bool, or
+            not one of its choices.
+    """
+    for name, b in bounds.items():
+        v = getattr(obj, name)
+        if v is None and b.optional:
+            continue
+        check_range(name, v, b.low, b.high, b.low_open, b.high_open, b.integer)
+        object.__setattr__(obj, name, int(v) if b.integer else float(v))
+    for name in flags:
+        v = getattr(obj, name)
+        if not isinstance(v, bool):
+            raise InputError(f"{name} must be a bool, got {describe(v)}")
+    for name, allowed in (choices or {}).items():
+        v = getattr(obj, name)
+        if v not in allowed:
+            raise InputError(f"{name} must be one of {', '.join(repr(a) for a in allowed)}, got {v!r}")
