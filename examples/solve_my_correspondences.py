@@ -30,12 +30,12 @@ import time
 
 import numpy as np
 
-from lightproto.solvers import extract_instances, get_solver, refine_9d
+from lightproto.solvers import extract_instances, get_solver, refine_9d, suppress_duplicates
 from lightproto.testing import SceneOptions, make_scene, match_poses
 
 
 def solve(points2d, points3d, K, solver_name="usac"):
-    """extract_instances, then refine_9d on each instance's points (and the unclaimed ones)."""
+    """extract_instances, then refine_9d on each instance, then suppress_duplicates."""
     solver = get_solver(solver_name)
     hyps = extract_instances(points2d, points3d, K, solver=solver)
     claimed = np.zeros(len(points2d), int)
@@ -43,9 +43,11 @@ def solve(points2d, points3d, K, solver_name="usac"):
         claimed += h.inliers
     results = []
     for h in hyps:
-        own = ~((claimed - h.inliers) > 0)
+        own = ~((claimed - h.inliers) > 0)  # this instance's points and the unclaimed ones
         results.append((h, refine_9d(points2d[own], points3d[own], K, h.rotation, h.translation)))
-    return results
+    # two 6D models of one instance can converge to the same 9D pose: keep the better one
+    keep = suppress_duplicates([r.translation for _, r in results], [r.num_inliers for _, r in results])
+    return [results[i] for i in keep]
 
 
 def main(argv=None):

@@ -67,7 +67,7 @@ def solve(data: dict[str, Any], args: argparse.Namespace) -> list[dict[str, Any]
     """Extract the instances, refine each to 9D, and return JSON-ready records (best first)."""
     import numpy as np
 
-    from ..solvers import extract_instances, get_solver, refine_9d
+    from ..solvers import extract_instances, get_solver, refine_9d, suppress_duplicates
 
     options: dict[str, Any] = {"seed": args.seed}
     if args.threshold is not None:
@@ -98,7 +98,9 @@ def solve(data: dict[str, Any], args: argparse.Namespace) -> list[dict[str, Any]
                 "refined": bool(refined),
             }
         )
-    return out
+    # two 6D models of one instance can converge to one 9D pose: keep the better one
+    keep = suppress_duplicates([r["translation"] for r in out], [r["num_inliers"] for r in out])
+    return [out[i] for i in keep]
 
 
 def run(args: argparse.Namespace) -> int:

@@ -23,6 +23,7 @@ from .instances import (
     dbscan_labels,
     extract_instances,
     extract_instances_with_stats,
+    suppress_duplicates,
     tanimoto,
     truncated_preferences,
 )
@@ -61,6 +62,7 @@ __all__ = [
     "dbscan_labels",
     "tanimoto",
     "truncated_preferences",
+    "suppress_duplicates",
     "RefineOptions",
     "Refined9D",
     "refine_9d",

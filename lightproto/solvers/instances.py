@@ -34,7 +34,7 @@ object points (prototype diagonals for lightproto's prototypes).
 
 References:
     D. Barath, J. Matas. Progressive-X: Efficient, Anytime, Multi-Model Fitting Algorithm.
-    ICCV 2019. arXiv:1906.02290.
+    ICCV 2019 (read at danini/progressive-x f97364a, shared/SOLVER_NOTES.md §3).
 """
 
 from __future__ import annotations
@@ -65,6 +65,7 @@ __all__ = [
     "dbscan_labels",
     "tanimoto",
     "truncated_preferences",
+    "suppress_duplicates",
 ]
 
 log = logging.getLogger(__name__)
@@ -338,7 +339,10 @@ class _DensityGrid:
         """Centre (u, v) of the 3x3-cell window with most of ``rows``, outside blocked cells; None if empty."""
         counts = np.bincount(self.flat[rows], minlength=self.shape[0] * self.shape[1]).reshape(self.shape)
         padded = np.pad(counts, 1)
-        window = sum(padded[i : i + self.shape[0], j : j + self.shape[1]] for i in range(3) for j in range(3))
+        window = np.zeros(self.shape, dtype=np.int64)
+        for i in range(3):
+            for j in range(3):
+                window += padded[i : i + self.shape[0], j : j + self.shape[1]]
         window[self.blocked] = 0
         best = int(np.argmax(window))
         if window.flat[best] == 0:
@@ -417,6 +421,7 @@ class _Scene:
     min_points: int
     o: ExtractOptions
     coherent: NDArray[np.bool_]
+    global_fallback: bool
     grid: _DensityGrid
     corners3d: F64
     rng: np.random.Generator
@@ -522,28 +527,37 @@ def _accept(sc: _Scene, rows: NDArray[np.int64], R: F64, t: F64, res: F64, comp:
 
 
 def _search(sc: _Scene, max_instances: int) -> None:
-    """The proposal loop: local proposals at dense coherent regions first, then global ones."""
+    """The proposal loop: local proposals at dense coherent regions, then (fallback) global ones.
+
+    Global proposals run only when local ones are off or coherence is unusable: after a
+    local proposal failed at the densest remaining coherent region, a global fit on the
+    (coherent) remainder found nothing more on the benchmark and cost 10 % of the time.
+    """
     o = sc.o
-    fresh = {"local": 0 if o.local_proposals else o.max_failures, "global": 0}
+    local_first = o.local_proposals
+    fresh = {"local": 0 if local_first else o.max_failures, "global": 0 if sc.global_fallback else o.max_failures}
     fails = dict(fresh)
     while len(sc.models) < max_instances and sc.stats.proposals < o.max_proposals:
         rows = np.flatnonzero(sc.available)
         mode = "local" if fails["local"] < o.max_failures else "global"
-        if len(rows) < sc.min_points or fails["global"] >= o.max_failures:
+        if len(rows) < sc.min_points or (mode == "global" and fails["global"] >= o.max_failures):
             break
         sub, centre = _proposal_rows(sc, rows, mode)
-        if mode == "local" and centre is None:
-            fails["local"] = o.max_failures
+        if mode == "local" and (centre is None or np.count_nonzero(sc.coherent[sub]) < sc.min_points):
+            fails["local"] = o.max_failures  # no dense coherent region is left
             continue
         sc.stats.proposals += 1
         pose = sc.fit(sub)
-        reason = "no_model"
+        reason, dup = "no_model", ""
         if pose is not None:
             R, t = pose
             res, comp = sc.support(rows, R, t)
-            if o.local_refit and len(comp) >= sc.min_points:
-                R, t, res, comp = _regrow(sc, rows, R, t, res, comp)
             reason = _failure(sc, comp)
+            dup = "" if reason else _duplicate(sc, R, t, comp)
+            if not reason and not dup and o.local_refit:
+                R, t, res, comp = _regrow(sc, rows, R, t, res, comp)
+                reason = _failure(sc, comp)
+                dup = "" if reason else _duplicate(sc, R, t, comp)
         if reason:
             sc.stats.reject(reason)
             fails[mode] += 1
@@ -551,7 +565,6 @@ def _search(sc: _Scene, max_instances: int) -> None:
                 sc.grid.exclude(centre, o.local_radius * sc.eps / 2.0)
             log.debug("proposal %d (%s): %s", sc.stats.proposals, mode, reason)
             continue
-        dup = _duplicate(sc, R, t, comp)
         log.debug(
             "proposal %d (%s): component of %d px at (%.0f, %.0f), t=%s: %s",
             sc.stats.proposals,
@@ -595,7 +608,8 @@ def extract_instances_with_stats(
     stats.coherent = int(np.count_nonzero(coherent))
     if not stats.eps > 0:  # all pixels identical: no spatial structure, no pose
         return ExtractionResult([], stats)
-    if stats.coherent < max(int(min_points), o.min_coherent_share * n):
+    use_coherence = stats.coherent >= max(int(min_points), o.min_coherent_share * n)
+    if not use_coherence:
         coherent = np.ones(n, bool)  # sparse or unstructured input: local consistency cannot steer anything
     sc = _Scene(
         p2,
@@ -606,6 +620,7 @@ def extract_instances_with_stats(
         int(min_points),
         o,
         coherent,
+        not (use_coherence and o.local_proposals),
         _DensityGrid(p2, stats.eps),
         _box_corners(p3),
         np.random.default_rng(o.seed),
@@ -664,6 +679,39 @@ def _reassign(
         hyps.append(PoseHypothesis(R, t, inl, float(np.count_nonzero(inl))))
     hyps.sort(key=lambda h: -h.score)
     return hyps
+
+
+def suppress_duplicates(translations: ArrayLike, scores: ArrayLike, min_distance: float = 0.2) -> list[int]:
+    """Greedy centre-distance suppression of poses, for use after the 9D refinement.
+
+    Two 6D models of one instance can pass the extraction's duplicate tests when one of
+    them is badly off (a wrong face) and then converge to the same pose in
+    :func:`~lightproto.solvers.refine_9d`. This keeps the poses in order of decreasing
+    score and drops each whose centre lies within ``min_distance`` of a kept one (the
+    extraction's ``dup_distance``).
+
+    Args:
+        translations: (M, 3) float64 pose centres, unit of the object points.
+        scores: (M,) support of each pose (e.g. its number of inliers).
+        min_distance: least distance between kept centres, >= 0.
+
+    Returns:
+        Indices of the kept poses, highest score first.
+
+    Example:
+        >>> suppress_duplicates([[0., 0., 2.], [0.05, 0., 2.], [1., 0., 2.]], [100, 300, 50])
+        [1, 2]
+    """
+    t = np.asarray(translations, dtype=np.float64).reshape(-1, 3)
+    sc = np.asarray(scores, dtype=np.float64).reshape(-1)
+    if len(sc) != len(t):
+        raise InputError(f"scores must have {len(t)} entries like translations, got {len(sc)}")
+    check_range("min_distance", min_distance, 0.0, None)
+    kept: list[int] = []
+    for i in np.argsort(-sc, kind="stable"):
+        if all(np.linalg.norm(t[i] - t[j]) >= min_distance for j in kept):
+            kept.append(int(i))
+    return kept
 
 
 def extract_instances(

@@ -101,8 +101,10 @@ class UsacOptions:
     min_spread: float = 0.05  # least sigma2/sigma1 of the inliers' 3D points and pixels; collinear gate (§4.3.5)
     lm_rounds: int = 2  # cv2.solvePnPRefineLM + re-selection rounds; LM still lowers rotation error 15 % (§1.1)
     sampler: str = "uniform"  # "uniform" | "napsac"; NAPSAC: +3-10 recall points, 1.5-3x more FP (§2.4)
-    lo_iterations: int = 10  # sigma-consensus++ local optimisation iterations (USAC_MAGSAC's); 0 = no LO
-    lo_sample_size: int = 50  # points per LO sample (USAC_MAGSAC's)
+    lo_iterations: int = 5  # sigma-consensus++ LO iterations; 0 = no LO. USAC_MAGSAC's 10 x 50-point LO gave
+    #   the same recall / FP / errors as 5 x 20 on 120 benchmark images (0.917 / 0.33 vs 0.912 / 0.33; the LM
+    #   polish follows either way) at 253 vs 178 ms per image
+    lo_sample_size: int = 20  # points per LO sample (USAC_MAGSAC's: 50; see lo_iterations)
 
     BOUNDS: ClassVar[dict[str, Interval]] = {
         "threshold": Interval(0.0, None, low_open=True),
@@ -159,7 +161,7 @@ class ColmapOptions:
 
 
 def _project(points3d: F64, K: F64, R: F64, t: F64) -> tuple[F64, NDArray[np.bool_]]:
-    pc = points3d @ R.T + t
+    pc = np.einsum("nj,ij->ni", points3d, R) + t  # not BLAS: no thread start-up on a busy machine
     front = pc[:, 2] > 0
     z = np.where(front, pc[:, 2], 1.0)  # rows behind the camera are masked, not divided
     uv = np.empty((len(pc), 2))
@@ -213,10 +215,12 @@ def reprojection_errors(
 
 
 def _spread_ok(x: F64, min_ratio: float) -> bool:
+    """sigma2 >= min_ratio * sigma1 > 0 for the singular values of the centred rows."""
     if len(x) < 3:
         return False
-    s = np.linalg.svd(x - x.mean(axis=0), compute_uv=False)
-    return bool(s[0] > 0 and s[1] >= min_ratio * s[0])
+    xc = x - x.mean(axis=0)
+    ev = np.linalg.eigvalsh(np.einsum("ni,nj->ij", xc, xc))[::-1]  # squared singular values, descending
+    return bool(ev[0] > 0 and ev[1] >= (min_ratio**2) * ev[0])
 
 
 def has_3d_spread(points3d: ArrayLike, min_ratio: float = 0.05) -> bool:
@@ -259,16 +263,21 @@ def has_image_spread(points2d: ArrayLike, min_ratio: float = 0.05) -> bool:
 
 
 def _lm(points2d: F64, points3d: F64, K: F64, R: F64, t: F64) -> tuple[F64, F64] | None:
-    rvec = cv2.Rodrigues(R)[0]
-    tvec = t.reshape(3, 1).copy()
+    rvec0 = np.asarray(cv2.Rodrigues(R)[0], dtype=np.float64)
+    tvec0 = t.reshape(3, 1).copy()
     try:
-        rvec, tvec = cv2.solvePnPRefineLM(points3d, points2d, K, None, rvec, tvec)
+        rvec, tvec = cv2.solvePnPRefineLM(points3d, points2d, K, None, rvec0, tvec0)
     except cv2.error as exc:
         log.debug("solvePnPRefineLM failed: %s", str(exc).splitlines()[0])
         return None
     if not (np.all(np.isfinite(rvec)) and np.all(np.isfinite(tvec))):
         return None
-    return cv2.Rodrigues(rvec)[0], tvec.reshape(3).astype(np.float64)
+    return _rotation(rvec), np.asarray(tvec, dtype=np.float64).reshape(3)
+
+
+def _rotation(rvec: Any) -> F64:
+    """(3, 3) float64 rotation of an OpenCV rotation vector."""
+    return np.asarray(cv2.Rodrigues(np.asarray(rvec, dtype=np.float64).reshape(3, 1))[0], dtype=np.float64)
 
 
 def _polish(
@@ -381,8 +390,7 @@ class _WrappedSolver:
         if n < o.min_inliers:
             log.debug("%s: %d points < min_inliers=%d", self.name, n, o.min_inliers)
             return None
-        with one_blas_thread():
-            return self._estimate(p2, p3, k)
+        return self._estimate(p2, p3, k)
 
     def _estimate(self, p2: F64, p3: F64, k: F64) -> PoseHypothesis | None:
         o = self.options
@@ -451,7 +459,7 @@ class UsacSolver(_WrappedSolver):
         if not ok or rvec is None or tvec is None or not (np.all(np.isfinite(rvec)) and np.all(np.isfinite(tvec))):
             log.debug("usac: no model")
             return None
-        return cv2.Rodrigues(rvec)[0], tvec.reshape(3).astype(np.float64), 0
+        return _rotation(rvec), np.asarray(tvec, dtype=np.float64).reshape(3), 0
 
 
 class ColmapSolver(_WrappedSolver):

@@ -223,8 +223,8 @@ def test_options_defaults_are_pinned():
         min_spread=0.05,
         lm_rounds=2,
         sampler="uniform",
-        lo_iterations=10,
-        lo_sample_size=50,
+        lo_iterations=5,
+        lo_sample_size=20,
     )
     assert ColmapOptions() == ColmapOptions(
         threshold=8.0,
