@@ -24,6 +24,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--warmup", type=int, default=500)
     p.add_argument("--weight-decay", type=float, default=0.05)
     p.add_argument("--max-vertices", type=int, default=256, help="visible vertices sampled per object (0 = all)")
+    p.add_argument("--n-vertices", type=int, default=1000, help="prototype vertices per category (paper 1000)")
     p.add_argument("--no-augment", action="store_true", help="switch the photometric augmentation off")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=None, help="torch threads")
@@ -59,6 +60,7 @@ def run(args: argparse.Namespace) -> int:
         warmup=args.warmup,
         weight_decay=args.weight_decay,
         max_vertices_per_object=args.max_vertices or None,
+        n_vertices=args.n_vertices,
         augment=not args.no_augment,
         seed=args.seed,
         threads=args.threads,

@@ -1,0 +1,56 @@
+"""Embed lightproto in an application: one Detector reused over a folder or a stream of frames.
+
+    python examples/embed_in_app.py FOLDER_OF_IMAGES --fov 69
+    python examples/embed_in_app.py                 # the shipped example images
+
+Load the detector once (it is thread-safe on separate images), then call it per frame.
+Per-frame timing is printed by stage, as an app's profiler would see it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+
+from lightproto import Camera, Detector
+from lightproto.imageio import read_image
+
+EXAMPLES = Path(__file__).resolve().parent / "data"
+EXAMPLE_CAMERA = Camera(591.0125, 590.16775, 322.525, 244.11084, 640, 480)
+
+
+def frames(folder: Path):
+    """Yield (name, RGB frame); a camera driver would yield frames the same way."""
+    for path in sorted(folder.iterdir()):
+        if path.suffix.lower() in {".png", ".jpg", ".jpeg"}:
+            yield path.name, read_image(path)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("folder", nargs="?", default=str(EXAMPLES))
+    parser.add_argument("--fov", type=float, default=None, help="horizontal field of view (default: the example camera)")
+    parser.add_argument("--threads", type=int, default=2)
+    args = parser.parse_args()
+
+    detector = Detector.load("default", threads=args.threads)  # load once
+    totals = []
+    for name, frame in frames(Path(args.folder)):
+        h, w = frame.shape[:2]
+        camera = Camera.from_fov(w, h, args.fov) if args.fov else EXAMPLE_CAMERA.resized(w, h)
+        stages: dict[str, float] = {}
+        t0 = time.perf_counter()
+        detections = detector.run(frame, camera, timings=stages)
+        totals.append(time.perf_counter() - t0)
+        found = ", ".join(f"{d.category} {d.score:.2f}" for d in detections) or "nothing"
+        timing = " ".join(f"{k} {1000 * v:.0f}" for k, v in stages.items())
+        print(f"{name}: {found}  [{1000 * totals[-1]:.0f} ms: {timing}]")
+    if totals:
+        print(f"{len(totals)} frames, median {1000 * float(np.median(totals)):.0f} ms per frame")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,533 @@
+"""The detector: feature backend -> dense matching -> multi-instance 6D -> 9D -> detections.
+
+:class:`Detector` wires a feature backend (:mod:`lightproto.features`), the prototype
+bank, dense matching (:mod:`lightproto.matching`) and the solvers
+(:mod:`lightproto.solvers`) into one call, ``detector(image, camera) -> list[Detection]``.
+:func:`detect` does the same with the shipped default model, loaded once and cached
+(the one documented cache of the library: :func:`default_detector`).
+
+Coordinates: the image is resized to the backend's input size and the camera with it;
+feature cell centres are mapped back to the caller's pixels, and the solvers run with the
+caller's K, so every output is in the caller's image and camera.
+
+Score of a detection: ``coverage * similarity``, where ``coverage`` is the number of
+inlier cells divided by the number of feature cells that the detected 3D box covers in
+the image (clipped to [0, 1]; occlusion lowers it), and ``similarity`` is the mean cosine
+similarity of the inlier matches (clipped to [0, 1]). A whole, well-matched object
+scores near 1; a fragment or a weak match low.
+
+JSON schema of :meth:`lightproto.types.Detection.to_dict` (one object per detection)::
+
+    {"category": str, "category_id": int (0-based), "score": float in [0, 1],
+     "rotation": 3x3 list (object -> camera), "translation": [x, y, z] metres,
+     "translation_normalized": [x, y, z] units of scale, "size": [x, y, z] metres,
+     "size_normalized": [x, y, z] (norm 1), "scale": float metres (box diagonal),
+     "num_inliers": int, "refined": bool, "box_corners": 8x3 list, camera frame, metres}
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import logging
+import os
+import threading
+import time
+import warnings
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from .errors import InputError, ModelError, as_image, as_K, check_range, describe
+from .geometry import box_corners, cell_centers, project_points
+from .matching import CategoryMatches, MatchOptions, match_features
+from .types import F64, Camera, Detection
+
+__all__ = ["DetectorOptions", "Detector", "detect", "default_detector", "resolve_camera", "as_camera", "DEFAULT_MODEL", "ScaleEstimator"]
+
+log = logging.getLogger(__name__)
+
+#: Path of the shipped default model file.
+DEFAULT_MODEL = Path(__file__).resolve().parent / "models" / "default.pt"
+
+#: A scale estimator: ``(category, detection with the mean scale, image) -> scale in metres``.
+ScaleEstimator = Callable[[str, Detection, np.ndarray], float]
+
+
+@dataclass(frozen=True)
+class DetectorOptions:
+    """Inference options of a :class:`Detector` (defaults come from the model file).
+
+    Attributes:
+        fg_threshold: t1 on the foreground maps (paper 0.5).
+        similarity_threshold: t2 on the mean-branch similarity (paper 0.7).
+        instance_similarity_threshold: t2 of the instance branch.
+        pnp_threshold_cells: 6D inlier threshold in feature cells; the pixel threshold is
+            this times the cell size in the caller's image (2 cells = 8 px at stride 4,
+            SOLVER_NOTES 4.2).
+        refine_threshold_cells: 9D inlier threshold in feature cells.
+        min_points: least inliers of an instance (Progressive-X's 32).
+        max_instances: most instances per category.
+        categories: category names to look for (None = all of the model's).
+        solver: "usac" or "colmap".
+        max_iters: RANSAC iterations per proposal.
+        confidence: RANSAC confidence.
+        refine: run the 9D refinement (False keeps the mean aspect).
+        seed: seeds every random choice of the solvers.
+        threads: torch intra-op threads for the backend (None = leave torch's setting).
+    """
+
+    fg_threshold: float = 0.5
+    similarity_threshold: float = 0.7
+    instance_similarity_threshold: float = 0.7
+    pnp_threshold_cells: float = 2.0
+    refine_threshold_cells: float = 2.0
+    min_points: int = 32
+    max_instances: int = 10
+    categories: tuple[str, ...] | None = None
+    solver: str = "usac"
+    max_iters: int = 1000
+    confidence: float = 0.999
+    refine: bool = True
+    seed: int = 0
+    threads: int | None = None
+
+    def __post_init__(self) -> None:
+        check_range("fg_threshold", self.fg_threshold, 0.0, 1.0)
+        check_range("similarity_threshold", self.similarity_threshold, -1.0, 1.0)
+        check_range("instance_similarity_threshold", self.instance_similarity_threshold, -1.0, 1.0)
+        check_range("pnp_threshold_cells", self.pnp_threshold_cells, 0.0, None, low_open=True)
+        check_range("refine_threshold_cells", self.refine_threshold_cells, 0.0, None, low_open=True)
+        check_range("min_points", self.min_points, 6, None, integer=True)
+        check_range("max_instances", self.max_instances, 1, None, integer=True)
+        check_range("max_iters", self.max_iters, 1, None, integer=True)
+        check_range("confidence", self.confidence, 0.0, 1.0, low_open=True, high_open=True)
+        check_range("seed", self.seed, 0, 2**31 - 1, integer=True)
+        if self.threads is not None:
+            check_range("threads", self.threads, 1, None, integer=True)
+        if self.solver not in ("usac", "colmap"):
+            raise InputError(f"solver must be 'usac' or 'colmap', got {self.solver!r}")
+        if self.categories is not None:
+            if isinstance(self.categories, str) or not all(isinstance(c, str) for c in self.categories):
+                raise InputError(f"categories must be a sequence of names, got {self.categories!r}")
+            object.__setattr__(self, "categories", tuple(self.categories))
+
+    @classmethod
+    def field_names(cls) -> tuple[str, ...]:
+        """Names of the options (valid keyword overrides of :meth:`Detector.load`)."""
+        return tuple(f.name for f in dataclasses.fields(cls))
+
+
+@dataclass(frozen=True, eq=False)
+class _Prepared:
+    """One image resized for the backend, with the caller's camera and the cell pixels."""
+
+    resized: np.ndarray
+    camera: Camera
+    scale_u: float
+    scale_v: float
+
+
+def as_camera(camera: Any, width: int, height: int, name: str = "camera") -> Camera:
+    """A :class:`Camera` with the image size set, from a Camera or a (3, 3) K."""
+    if isinstance(camera, Camera):
+        if camera.width is None or camera.height is None:
+            return dataclasses.replace(camera, width=int(width), height=int(height))
+        if (camera.width, camera.height) != (width, height):
+            raise InputError(
+                f"{name} is for a {camera.width}x{camera.height} image, got a {width}x{height} image; "
+                "use camera.resized(width, height) if the image was resized"
+            )
+        return camera
+    if camera is None:
+        raise InputError(f"{name} must be a Camera or a 3x3 K, got None")
+    K = as_K(camera, name)
+    if K[0, 1] != 0:
+        raise InputError(f"{name} must have zero skew, got K[0, 1] = {K[0, 1]}")
+    return Camera(K[0, 0], K[1, 1], K[0, 2], K[1, 2], int(width), int(height))
+
+
+def resolve_camera(camera: Any, width: int, height: int, path: str | os.PathLike[str] | None = None) -> Camera:
+    """The camera of an image: the given one, else the EXIF focal length of ``path``, else a guess.
+
+    The guess (:func:`lightproto.imageio.guess_camera`, a
+    :data:`~lightproto.imageio.DEFAULT_FOV_DEG` field of view) warns once per process.
+
+    Args:
+        camera: a :class:`Camera`, a (3, 3) K, or None.
+        width, height: the image size in pixels.
+        path: the image file, for its EXIF data.
+    """
+    from . import imageio
+
+    if camera is not None:
+        return as_camera(camera, width, height)
+    cam = imageio.camera_from_exif(path) if path is not None else None
+    if cam is None:
+        _warn_guess(imageio.DEFAULT_FOV_DEG)
+        return imageio.guess_camera(width, height)
+    return cam if (cam.width, cam.height) == (width, height) else cam.resized(width, height)
+
+
+class Detector:
+    """Category-level detector and 9D pose estimator.
+
+    Build it with :meth:`load` (a model file or ``"default"``) or from parts. Calling it
+    is thread-safe on separate images: inference mutates no state.
+
+    Example:
+        >>> det = Detector.load("default")                      # doctest: +SKIP
+        >>> dets = det("photo.jpg", Camera.from_fov(4032, 3024, 69.0))  # doctest: +SKIP
+    """
+
+    def __init__(
+        self,
+        backend: Any,
+        bank: Any,
+        options: DetectorOptions | None = None,
+        scale_estimator: ScaleEstimator | None = None,
+        meta: dict[str, Any] | None = None,
+    ) -> None:
+        import torch
+
+        from .prototypes import PrototypeBank
+
+        if not isinstance(bank, PrototypeBank):
+            raise InputError(f"bank must be a PrototypeBank, got {describe(bank)}")
+        if bank.feature_dim != backend.feature_dim:
+            raise ModelError(f"prototype features are {bank.feature_dim}-d but the backend gives {backend.feature_dim}-d")
+        self.backend = backend.eval()
+        self.bank = bank
+        self.options = options or DetectorOptions()
+        self.scale_estimator = scale_estimator
+        self.meta = dict(meta or {})
+        if self.options.categories is not None:
+            unknown = [c for c in self.options.categories if c not in bank.categories]
+            if unknown:
+                raise InputError(f"categories must be among {list(bank.categories)}, got unknown {unknown}")
+        self._vertex_features = torch.from_numpy(np.array(bank.features, dtype=np.float32))
+        self._valid = torch.from_numpy(np.array(bank.valid))
+        self._vertices = torch.from_numpy(np.array(bank.vertices_padded, dtype=np.float64))
+        self._lock = threading.Lock()
+        self._cells: dict[tuple[int, int], F64] = {}
+
+    # ------------------------------------------------------------------ construction
+    @classmethod
+    def load(
+        cls,
+        model: str | os.PathLike[str] = "default",
+        solver: str | None = None,
+        scale_estimator: ScaleEstimator | None = None,
+        **overrides: Any,
+    ) -> Detector:
+        """Load a detector from a model file.
+
+        Args:
+            model: ``"default"`` (the shipped model) or a path to a ``.pt`` model file.
+            solver: "usac" or "colmap" (default: the model's, normally "usac").
+            scale_estimator: optional callable giving the metric scale of a detection;
+                the category's mean scale is used otherwise.
+            **overrides: any :class:`DetectorOptions` field, e.g. ``similarity_threshold=0.8``,
+                ``categories=("mug",)``, ``threads=2``.
+
+        Raises:
+            ModelError: if the file is missing or not a lightproto model.
+            InputError: on an unknown or out-of-range override.
+        """
+        from .features import build_backend
+        from .modelfile import load_model_file
+        from .prototypes import PrototypeBank
+
+        path = DEFAULT_MODEL if str(model) == "default" else Path(model)
+        mf = load_model_file(path)
+        try:
+            backend = build_backend(mf.backend_name, mf.backend_config)
+            missing = backend.load_state_dict(mf.state_dict, strict=True)
+            del missing
+        except InputError as exc:
+            raise ModelError(f"{str(path)!r}: cannot rebuild backend {mf.backend_name!r}: {exc}") from None
+        except RuntimeError as exc:
+            raise ModelError(f"{str(path)!r}: weights do not fit backend {mf.backend_name!r}: {exc}") from None
+        try:
+            bank = PrototypeBank.from_state(mf.prototypes)
+        except (InputError, ModelError, KeyError, ValueError) as exc:
+            raise ModelError(f"{str(path)!r}: bad prototype bank: {exc}") from None
+        known = set(DetectorOptions.field_names())
+        defaults = {k: v for k, v in mf.inference.items() if k in known}
+        bad = sorted(set(overrides) - known)
+        if bad:
+            raise InputError(f"overrides must be DetectorOptions fields {sorted(known)}, got unknown {bad}")
+        opts = {**defaults, **overrides}
+        if solver is not None:
+            opts["solver"] = solver
+        if isinstance(opts.get("categories"), list):
+            opts["categories"] = tuple(opts["categories"])
+        return cls(backend, bank, DetectorOptions(**opts), scale_estimator, meta={"path": str(path), **mf.meta})
+
+    @property
+    def categories(self) -> tuple[str, ...]:
+        """The model's category names, in order."""
+        return tuple(self.bank.categories)
+
+    # ------------------------------------------------------------------ inference
+    def __call__(self, image: Any, camera: Any = None) -> list[Detection]:
+        """Detect every instance of the model's categories in one image.
+
+        Args:
+            image: a path (PNG, JPEG, ...; EXIF orientation honoured) or an (H, W, 3)
+                uint8 RGB array of any size.
+            camera: a :class:`Camera` or a (3, 3) K of that image; None uses the EXIF focal
+                length of a path if present, else a field-of-view guess (with a warning).
+
+        Returns:
+            Detections, best score first; ``[]`` when nothing is found.
+        """
+        return self.run(image, camera)
+
+    def run(self, image: Any, camera: Any = None, timings: dict[str, float] | None = None) -> list[Detection]:
+        """:meth:`__call__` that also records per-stage wall times.
+
+        Args:
+            image, camera: as for :meth:`__call__`.
+            timings: if given, receives seconds per stage: ``read``, ``features``,
+                ``matching``, ``pose6d``, ``refine9d``.
+        """
+        t0 = time.perf_counter()
+        rgb, cam = self._read(image, camera)
+        if timings is not None:
+            timings["read"] = time.perf_counter() - t0
+        matches, _, cell = self.match(rgb, cam, timings)
+        return self.solve(matches, cam, cell, rgb, timings)
+
+    def detect_many(self, images: Iterable[Any], cameras: Any = None) -> Iterable[list[Detection]]:
+        """Detect in many images (a list, a generator of frames, ...), yielding per image.
+
+        Args:
+            images: iterable of paths or RGB arrays.
+            cameras: one camera for all images, an iterable of cameras (one per image), or None.
+        """
+        if cameras is None or isinstance(cameras, (Camera, np.ndarray)) or _is_k_like(cameras):
+            cams: Iterable[Any] = _repeat(cameras)
+        else:
+            cams = cameras
+        for img, cam in zip(images, cams):
+            yield self(img, cam)
+
+    def _read(self, image: Any, camera: Any) -> tuple[np.ndarray, Camera]:
+        from . import imageio
+
+        if isinstance(image, (str, os.PathLike)):
+            rgb = imageio.read_image(image)
+            return rgb, resolve_camera(camera, rgb.shape[1], rgb.shape[0], path=image)
+        rgb = as_image(image)
+        return rgb, resolve_camera(camera, rgb.shape[1], rgb.shape[0])
+
+    def _cell_pixels(self, h: int, w: int, stride: int, su: float, sv: float) -> F64:
+        key = (h, w, stride, su, sv)
+        cached = self._cells.get(key)  # type: ignore[arg-type]
+        if cached is None:
+            c = cell_centers(h, w, stride)
+            cached = np.empty_like(c)
+            cached[..., 0] = (c[..., 0] + 0.5) * su - 0.5
+            cached[..., 1] = (c[..., 1] + 0.5) * sv - 0.5
+            cached.setflags(write=False)
+            self._cells[key] = cached  # type: ignore[index]
+        return cached
+
+    def features(self, rgb: np.ndarray) -> Any:
+        """Run the backend on one image resized to its input size; returns FeatureMaps."""
+        import torch
+
+        H, W = self.backend.input_size
+        h, w = rgb.shape[:2]
+        if (h, w) != (H, W):
+            interp = cv2.INTER_AREA if (H < h and W < w) else cv2.INTER_LINEAR
+            rgb = cv2.resize(rgb, (W, H), interpolation=interp)
+        if self.options.threads is not None:
+            torch.set_num_threads(int(self.options.threads))
+        with torch.inference_mode():
+            return self.backend(torch.from_numpy(np.ascontiguousarray(rgb))[None])
+
+    def match(
+        self, rgb: np.ndarray, camera: Camera, timings: dict[str, float] | None = None
+    ) -> tuple[list[CategoryMatches], Any, float]:
+        """Features and dense matches of one image.
+
+        Args:
+            rgb: (H, W, 3) uint8 RGB image.
+            camera: its camera.
+            timings: optional dict receiving ``features`` and ``matching`` seconds.
+
+        Returns:
+            ``(matches, feature_maps, cell_size)``: per-category matches in the caller's
+            pixels, the backend output, and the size of one feature cell in caller pixels.
+        """
+        t0 = time.perf_counter()
+        fm = self.features(rgb)
+        t1 = time.perf_counter()
+        H, W = self.backend.input_size
+        h, w = rgb.shape[:2]
+        su, sv = w / W, h / H
+        hc, wc = fm.mean.shape[-2:]
+        pixels = self._cell_pixels(int(hc), int(wc), int(fm.stride), su, sv)
+        o = self.options
+        mopts = MatchOptions(o.fg_threshold, o.similarity_threshold, o.instance_similarity_threshold)
+        wanted = None if o.categories is None else [self.bank.index(c) for c in o.categories]
+        matches = match_features(
+            fm.mean[0],
+            fm.instance[0],
+            None if fm.fg_mean is None else fm.fg_mean[0],
+            None if fm.fg_instance is None else fm.fg_instance[0],
+            self._vertex_features,
+            self._valid,
+            self._vertices,
+            pixels,
+            mopts,
+            wanted,
+        )
+        if timings is not None:
+            timings["features"] = t1 - t0
+            timings["matching"] = time.perf_counter() - t1
+        return matches, fm, float(fm.stride) * float(np.sqrt(su * sv))
+
+    def solve(
+        self,
+        matches: Sequence[CategoryMatches],
+        camera: Camera,
+        cell_size: float,
+        image: np.ndarray | None = None,
+        timings: dict[str, float] | None = None,
+    ) -> list[Detection]:
+        """Turn per-category matches into detections (6D extraction, 9D refinement, scores).
+
+        Args:
+            matches: per-category matches in the caller's pixels (from :meth:`match`, or
+                ground-truth correspondences for an oracle run).
+            camera: the caller's camera.
+            cell_size: one feature cell in caller pixels (thresholds are in cells).
+            image: the RGB image, passed to a scale estimator.
+            timings: optional dict receiving ``pose6d`` and ``refine9d`` seconds.
+        """
+        from .solvers import ExtractOptions, RefineOptions, extract_instances, get_solver, refine_9d
+
+        o = self.options
+        K = camera.K
+        thr = o.pnp_threshold_cells * cell_size
+        solver = get_solver(o.solver, threshold=thr, confidence=o.confidence, max_iters=o.max_iters, seed=o.seed)
+        xopts = ExtractOptions(seed=o.seed)
+        ropts = RefineOptions(threshold=o.refine_threshold_cells * cell_size, seed=o.seed)
+        dets: list[Detection] = []
+        t6d = t9d = 0.0
+        for m in matches:
+            if len(m) < o.min_points:
+                continue
+            t0 = time.perf_counter()
+            hyps = extract_instances(m.points2d, m.points3d, K, solver, o.min_points, o.max_instances, xopts)
+            t6d += time.perf_counter() - t0
+            name = self.bank.categories[m.category_id]
+            extent = np.asarray(self.bank.extents[m.category_id], dtype=np.float64)
+            for hyp in hyps:
+                t0 = time.perf_counter()
+                R, t, d, refined = hyp.rotation, hyp.translation, np.ones(3), False
+                if o.refine:
+                    sel = hyp.inliers & m.instance_valid
+                    if np.count_nonzero(sel) >= ropts.min_points:
+                        r9 = refine_9d(m.points2d[sel], m.points3d_instance[sel], K, R, t, ropts)
+                        R, t, d, refined = r9.rotation, r9.translation, r9.deformation, r9.refined
+                t9d += time.perf_counter() - t0
+                size = d * extent
+                k = float(np.linalg.norm(size))
+                inl_pix = m.points2d[hyp.inliers]
+                score = _score(inl_pix, m.scores[hyp.inliers], R, t / k, size / k, K, camera, cell_size)
+                det = Detection(
+                    category=name,
+                    category_id=int(m.category_id),
+                    score=score,
+                    rotation=R,
+                    translation_normalized=t / k,
+                    size_normalized=size / k,
+                    scale=float(self.bank.mean_scales[m.category_id]),
+                    inlier_pixels=inl_pix,
+                    refined=refined,
+                )
+                if self.scale_estimator is not None and image is not None:
+                    s = float(self.scale_estimator(name, det, image))
+                    if not (np.isfinite(s) and s > 0):
+                        raise InputError(f"scale_estimator must return a positive finite scale, got {s}")
+                    det = dataclasses.replace(det, scale=s)
+                dets.append(det)
+        dets.sort(key=lambda x: -x.score)
+        if timings is not None:
+            timings["pose6d"] = t6d
+            timings["refine9d"] = t9d
+        return dets
+
+
+def _score(
+    inlier_pixels: F64, inlier_scores: F64, R: F64, t: F64, size: F64, K: F64, camera: Camera, cell_size: float
+) -> float:
+    """Detection score, see the module docstring."""
+    if len(inlier_pixels) == 0:
+        return 0.0
+    corners = project_points(box_corners(size), R, t, K)
+    if not np.isfinite(corners).all():
+        return 0.0
+    hull = cv2.convexHull(corners.astype(np.float32))
+    w, h = float(camera.width or 0), float(camera.height or 0)
+    frame = np.array([[-0.5, -0.5], [w - 0.5, -0.5], [w - 0.5, h - 0.5], [-0.5, h - 0.5]], np.float32)
+    area, _ = cv2.intersectConvexConvex(hull.reshape(-1, 2), frame)
+    cells = max(float(area) / (cell_size * cell_size), 1.0)
+    coverage = min(1.0, len(inlier_pixels) / cells)
+    similarity = float(np.clip(np.mean(inlier_scores), 0.0, 1.0))
+    return float(coverage * similarity)
+
+
+def _is_k_like(x: Any) -> bool:
+    try:
+        return np.asarray(x, dtype=float).shape == (3, 3)
+    except (TypeError, ValueError):
+        return False
+
+
+def _repeat(x: Any) -> Iterable[Any]:
+    while True:
+        yield x
+
+
+_warned_guess = threading.Event()
+
+
+def _warn_guess(fov: float) -> None:
+    if not _warned_guess.is_set():
+        _warned_guess.set()
+        warnings.warn(
+            f"no camera given and no EXIF focal length found: assuming a {fov:.0f} deg horizontal field of view; "
+            "pass camera=Camera(...) for metric results",
+            stacklevel=4,
+        )
+
+
+@functools.lru_cache(maxsize=1)
+def default_detector() -> Detector:
+    """The shipped default detector, loaded on first use and cached for the process.
+
+    This is the library's only cache. ``default_detector.cache_clear()`` drops it.
+    """
+    return Detector.load("default")
+
+
+def detect(image: Any, camera: Any = None) -> list[Detection]:
+    """Detect objects with the default model and solver (see :class:`Detector`).
+
+    Args:
+        image: a path or an (H, W, 3) uint8 RGB array.
+        camera: a :class:`Camera` or (3, 3) K; None guesses (with a warning).
+
+    Returns:
+        Detections, best score first.
+    """
+    return default_detector()(image, camera)

@@ -1,0 +1,276 @@
+"""Running a detector over a NOCS-format dataset: result records, oracle and RoI modes.
+
+:func:`predict_records` runs a :class:`~lightproto.detector.Detector` over a
+:class:`~lightproto.data.NOCSDataset` and returns one result record per image in the
+field's result-pickle layout (ground truth from the dataset, predictions from the
+detector), ready for :func:`lightproto.metrics.evaluate` or
+:func:`lightproto.data.results.write_result`.
+
+Correspondence sources:
+
+- ``"model"``: the detector's own features and matching.
+- ``"oracle"``: ground-truth prototype correspondences: every annotated object's mean
+  prototype (scaled by its metric scale) and instance prototype are rasterised with the
+  ground-truth pose (z-buffer), and each covered feature cell corresponds to the hit
+  prototype point. The same solvers then run on them: the upper bound of the paper's
+  Table 5.
+
+RoI restriction (Table 5: at most one instance per RoI): ``roi="gt-mask"`` keeps, per
+annotated object, the correspondences inside its ground-truth mask; ``"gt-prototype"``
+inside its ground-truth prototype silhouette; a path to a pickle of boxes
+(``{image_path: {"rois": (n, 4) y1, x1, y2, x2, "class_ids": (n,) 1-based}}``, the
+layout of the NOCS Mask R-CNN results) inside each box, with that box's category. Each RoI
+is solved with ``max_instances=1``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+from collections.abc import Callable, Iterable, Sequence
+from typing import Any
+
+import numpy as np
+
+from .errors import InputError
+from .geometry import cell_centers
+from .matching import CategoryMatches
+from .types import CATEGORIES, Detection
+
+__all__ = ["detections_to_record", "oracle_matches", "predict_records", "evaluate_detector", "restrict_matches"]
+
+log = logging.getLogger(__name__)
+
+
+def detections_to_record(detections: Sequence[Detection], categories: Sequence[str] = CATEGORIES) -> dict[str, Any]:
+    """The ``pred_*`` half of a result record (NOCS layout, 1-based class ids).
+
+    ``pred_RTs`` are ``[scale * R | t]`` with the metric translation, ``pred_scales`` the
+    normalised sizes, so the scale-agnostic metrics see the normalised pose exactly.
+    """
+    n = len(detections)
+    rts = np.zeros((n, 4, 4))
+    for i, d in enumerate(detections):
+        rts[i, :3, :3] = d.scale * np.asarray(d.rotation)
+        rts[i, :3, 3] = d.translation
+        rts[i, 3, 3] = 1.0
+    return {
+        "pred_class_ids": np.array([list(categories).index(d.category) + 1 for d in detections], dtype=np.int32),
+        "pred_RTs": rts,
+        "pred_scales": np.array([d.size_normalized for d in detections], dtype=np.float64).reshape(n, 3),
+        "pred_scores": np.array([d.score for d in detections], dtype=np.float64),
+        "pred_bboxes": np.ones((n, 4), dtype=np.int32),
+    }
+
+
+def oracle_matches(sample: Any, bank: Any, stride: float, cell_grid: tuple[int, int]) -> list[CategoryMatches]:
+    """Ground-truth prototype correspondences of a sample on a feature-cell grid.
+
+    Args:
+        sample: a :class:`~lightproto.data.NOCSSample`.
+        bank: the prototype bank (categories matched by name).
+        stride: cell size in the sample's pixels (integer strides are exact).
+        cell_grid: (h, w) cells.
+
+    Returns:
+        Per-category matches with score 1, in the sample's pixels.
+    """
+    from .rasterize import rasterize
+
+    h, w = cell_grid
+    names = [CATEGORIES[int(c)] for c in sample.category_ids]
+    keep = [i for i, n in enumerate(names) if n in bank.categories]
+    if not keep:
+        return []
+    cats = np.array([bank.index(names[i]) for i in keep], dtype=np.int64)
+    s = int(round(stride))
+    K = sample.camera.K
+    R = np.asarray(sample.rotations)[keep]
+    t = np.asarray(sample.translations)[keep]
+    sc = np.asarray(sample.scales)[keep]
+    deform = np.asarray(sample.sizes)[keep] / np.asarray(bank.extents)[cats]
+    mean = rasterize(bank, cats, R, t, K, h, w, s, scales=sc, occlusion="zbuffer")
+    inst = rasterize(bank, cats, R, t, K, h, w, s, scales=sc, deformations=deform, occlusion="zbuffer")
+    pixels = cell_centers(h, w, s)
+    out = []
+    for c in sorted(set(cats.tolist())):
+        objs = np.flatnonzero(cats == c)
+        sel = np.isin(mean.object_index, objs)
+        if not sel.any():
+            continue
+        r, col = np.nonzero(sel)
+        same = inst.object_index[r, col] == mean.object_index[r, col]
+        n = r.size
+        out.append(
+            CategoryMatches(
+                category_id=int(c),
+                points2d=pixels[r, col],
+                cells=np.stack([r, col], 1).astype(np.int64),
+                points3d=mean.points_obj[r, col],
+                vertex_ids=mean.vertex_index[r, col].astype(np.int64),
+                scores=np.ones(n),
+                points3d_instance=np.where(same[:, None], inst.points_obj[r, col], mean.points_obj[r, col]),
+                scores_instance=np.ones(n),
+                instance_valid=same,
+            )
+        )
+    return out
+
+
+def restrict_matches(matches: Sequence[CategoryMatches], inside: np.ndarray, category_id: int | None) -> list[CategoryMatches]:
+    """The matches whose cell lies where ``inside`` (h, w) is True (and of one category)."""
+    out = []
+    for m in matches:
+        if category_id is not None and m.category_id != category_id:
+            continue
+        keep = inside[m.cells[:, 0], m.cells[:, 1]]
+        if keep.any():
+            out.append(
+                CategoryMatches(
+                    m.category_id, m.points2d[keep], m.cells[keep], m.points3d[keep], m.vertex_ids[keep],
+                    m.scores[keep], m.points3d_instance[keep], m.scores_instance[keep], m.instance_valid[keep],
+                )
+            )
+    return out
+
+
+def _cell_mask_from_pixels(mask: np.ndarray, pixels: np.ndarray) -> np.ndarray:
+    """(h, w) bool: the image mask (H, W) read at each cell's centre pixel."""
+    H, W = mask.shape
+    u = np.clip(np.rint(pixels[..., 0]).astype(int), 0, W - 1)
+    v = np.clip(np.rint(pixels[..., 1]).astype(int), 0, H - 1)
+    return mask[v, u]
+
+
+def _rois(sample: Any, roi: str, bank: Any, boxes: dict[str, Any] | None) -> list[tuple[np.ndarray, int | None]]:
+    """Image-resolution RoI masks with their category id (bank index)."""
+    H, W = sample.image.shape[:2]
+    out: list[tuple[np.ndarray, int | None]] = []
+    if roi == "gt-mask":
+        for i, c in enumerate(sample.category_ids):
+            name = CATEGORIES[int(c)]
+            if name in bank.categories and sample.masks[i].any():
+                out.append((sample.masks[i], bank.index(name)))
+    elif roi == "gt-prototype":
+        from .rasterize import rasterize
+
+        for i, c in enumerate(sample.category_ids):
+            name = CATEGORIES[int(c)]
+            if name not in bank.categories:
+                continue
+            k = bank.index(name)
+            r = rasterize(bank, [k], sample.rotations[i : i + 1], sample.translations[i : i + 1], sample.camera.K,
+                          H, W, 1, scales=sample.scales[i : i + 1], occlusion="zbuffer")
+            if r.silhouettes[0].any():
+                out.append((r.silhouettes[0], k))
+    else:
+        entry = (boxes or {}).get(str(sample.path))
+        if entry is None:
+            return []
+        for (y1, x1, y2, x2), cid in zip(np.asarray(entry["rois"]).reshape(-1, 4), np.asarray(entry["class_ids"]).reshape(-1)):
+            name = CATEGORIES[int(cid) - 1]
+            if name not in bank.categories:
+                continue
+            m = np.zeros((H, W), bool)
+            m[max(int(y1), 0) : int(y2), max(int(x1), 0) : int(x2)] = True
+            out.append((m, bank.index(name)))
+    return out
+
+
+def predict_records(
+    detector: Any,
+    dataset: Iterable[Any],
+    source: str = "model",
+    roi: str | None = None,
+    boxes: dict[str, Any] | None = None,
+    transform: Callable[[np.ndarray, int], np.ndarray] | None = None,
+    limit: int | None = None,
+    progress: bool = True,
+) -> list[dict[str, Any]]:
+    """Run a detector over a dataset and return one result record per image.
+
+    Args:
+        detector: a :class:`~lightproto.detector.Detector`.
+        dataset: samples (e.g. a :class:`~lightproto.data.NOCSDataset`).
+        source: "model" or "oracle" (see the module docstring).
+        roi: None, "gt-mask", "gt-prototype" or "boxes" (with ``boxes``).
+        boxes: per-image RoIs for ``roi="boxes"``.
+        transform: ``(image, index) -> image`` applied before detection (e.g. a corruption).
+        limit: at most this many images.
+        progress: show a progress bar.
+    """
+    from tqdm import tqdm
+
+    from .data.results import record_from_sample
+
+    if source not in ("model", "oracle"):
+        raise InputError(f"source must be 'model' or 'oracle', got {source!r}")
+    if roi not in (None, "gt-mask", "gt-prototype", "boxes"):
+        raise InputError(f"roi must be None, 'gt-mask', 'gt-prototype' or 'boxes', got {roi!r}")
+    n_total = len(dataset) if hasattr(dataset, "__len__") else None  # type: ignore[arg-type]
+    if limit is not None and n_total is not None:
+        n_total = min(n_total, limit)
+    records = []
+    bar = tqdm(total=n_total, disable=not progress, desc="evaluate", unit="img")
+    for k, sample in enumerate(dataset):
+        if limit is not None and k >= limit:
+            break
+        image = sample.image if transform is None else transform(sample.image, k)
+        cam = sample.camera
+        if source == "model":
+            matches, fm, cell = detector.match(image, cam)
+            hc, wc = fm.mean.shape[-2:]
+        else:
+            H, W = detector.backend.input_size
+            h, w = image.shape[:2]
+            stride = int(detector.backend.stride)
+            cell = stride * float(np.sqrt((w / W) * (h / H)))
+            s_int = max(int(round(cell)), 1)
+            hc, wc = h // s_int, w // s_int
+            matches = oracle_matches(sample, detector.bank, s_int, (hc, wc))
+            cell = float(s_int)
+        if roi is None:
+            dets = detector.solve(matches, cam, cell, image)
+        else:
+            pixels = _cell_pixels_of(matches, hc, wc, cell, image.shape[:2], source == "oracle", detector)
+            dets = []
+            one = dataclasses.replace(detector.options, max_instances=1)
+            solo = _with_options(detector, one)
+            for mask, cid in _rois(sample, roi, detector.bank, boxes):
+                inside = _cell_mask_from_pixels(mask, pixels)
+                dets.extend(solo.solve(restrict_matches(matches, inside, cid), cam, cell, image))
+            dets.sort(key=lambda d: -d.score)
+        rec = record_from_sample(sample, image_id=k)
+        rec.update(detections_to_record(dets, CATEGORIES))
+        records.append(rec)
+        bar.update(1)
+    bar.close()
+    return records
+
+
+def _with_options(detector: Any, options: Any) -> Any:
+    clone = object.__new__(type(detector))
+    clone.__dict__.update(detector.__dict__)
+    clone.options = options
+    return clone
+
+
+def _cell_pixels_of(matches: Sequence[CategoryMatches], hc: int, wc: int, cell: float, image_hw: tuple[int, int],
+                    oracle: bool, detector: Any) -> np.ndarray:
+    """(hc, wc, 2) pixel centres of the cell grid used by ``matches``."""
+    if oracle:
+        return cell_centers(hc, wc, int(round(cell)))
+    H, W = detector.backend.input_size
+    h, w = image_hw
+    return detector._cell_pixels(hc, wc, int(detector.backend.stride), w / W, h / H)
+
+
+def evaluate_detector(detector: Any, root: str, split: str | None, limit: int | None = None, protocol: str = "unidp",
+                      source: str = "model", progress: bool = True) -> Any:
+    """Records of a dataset split and their :func:`lightproto.metrics.evaluate` report."""
+    from .data import NOCSDataset
+    from .metrics import evaluate
+
+    ds = NOCSDataset(root, split=split)
+    records = predict_records(detector, ds, source=source, limit=limit, progress=progress)
+    return evaluate(records, protocol=protocol)

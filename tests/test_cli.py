@@ -1,0 +1,77 @@
+"""The command line: detect and evaluate --data end to end on small inputs, and error handling."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from cuboid_scenes import CAM, write_cuboid_scene
+from lightproto.cli import main
+from lightproto.features import build_backend
+from lightproto.imageio import write_image
+from lightproto.modelfile import save_model_file
+from lightproto.prototypes import PrototypeBank
+from lightproto.training import TrainConfig, build_model_file
+
+
+@pytest.fixture(scope="module")
+def model_path(tmp_path_factory):
+    torch.manual_seed(0)
+    backend = build_backend("conv", {"preset": "tiny", "input_size": [96, 128]})
+    bank = PrototypeBank.default(feature_dim=backend.feature_dim, n_vertices=300)
+    path = tmp_path_factory.mktemp("cli_model") / "m.pt"
+    save_model_file(path, build_model_file(backend, bank, TrainConfig(data=("unused",)), {}))
+    return path
+
+
+def test_detect_writes_json_and_overlays_and_reports_bad_files(model_path, tmp_path, capsys):
+    imgs = tmp_path / "imgs"
+    imgs.mkdir()
+    write_image(imgs / "a.png", np.full((120, 160, 3), 90, np.uint8))
+    write_image(imgs / "b.jpg", np.full((120, 160, 3), 200, np.uint8))
+    (imgs / "c.png").write_bytes(b"corrupt")
+    out = tmp_path / "out"
+    code = main(["detect", str(imgs), "--model", str(model_path), "--fov", "60", "--out", str(out),
+                 "--json", str(tmp_path / "all.json"), "--no-progress"])
+    err = capsys.readouterr().err
+    assert code == 2 and "c.png" in err and "1 of 3 images failed" in err
+    records = json.loads((tmp_path / "all.json").read_text())
+    assert [r["image"].split("/")[-1] for r in records] == ["a.png", "b.jpg"]
+    assert all(r["detections"] == [] and r["camera"]["width"] == 160 for r in records)
+    assert sorted(p.name for p in out.iterdir()) == ["a.json", "a_overlay.png", "b.json", "b_overlay.png"]
+
+
+def test_detect_camera_argument_and_errors(model_path, tmp_path, capsys):
+    img = tmp_path / "x.png"
+    write_image(img, np.zeros((64, 64, 3), np.uint8))
+    assert main(["detect", str(img), "--model", str(model_path), "--camera", "100,100,31.5,31.5"]) == 0
+    assert json.loads(capsys.readouterr().out)[0]["camera"]["fx"] == 100.0
+    assert main(["detect", str(img), "--model", str(model_path), "--camera", "1,2"]) == 2
+    assert "error: --camera must be fx,fy,cx,cy" in capsys.readouterr().err
+    assert main(["detect", str(img), "--model", str(tmp_path / "missing.pt")]) == 2
+    assert "error:" in capsys.readouterr().err
+
+
+def test_evaluate_data_oracle_prints_tables_and_writes_results(model_path, tmp_path, capsys):
+    root = tmp_path / "ds"
+    bank = PrototypeBank.default(feature_dim=8, n_vertices=300)
+    rng = np.random.default_rng(5)
+    for i in range(2):
+        write_cuboid_scene(root / f"{i:04d}", bank, rng)
+    from lightproto.data.nocs import write_camera_file
+
+    write_camera_file(root, CAM)
+    code = main(["evaluate", "--data", str(root), "--model", str(model_path), "--oracle", "--format", "json",
+                 "--write-results", str(tmp_path / "res")])
+    assert code == 0
+    report = json.loads(capsys.readouterr().out)
+    assert set(report) == {"scale_agnostic", "absolute"}
+    assert len(list((tmp_path / "res").iterdir())) == 2
+    # The written pickles evaluate to the same numbers.
+    assert main(["evaluate", "--results", str(tmp_path / "res"), "--format", "json"]) == 0
+    assert json.loads(capsys.readouterr().out) == report
+    assert main(["evaluate", "--results", str(tmp_path / "res"), "--oracle"]) == 2
+    assert "needs --data" in capsys.readouterr().err

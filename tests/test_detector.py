@@ -1,0 +1,188 @@
+"""Detector, evaluation pipeline (oracle and RoI modes) and model loading."""
+
+from __future__ import annotations
+
+import threading
+import warnings
+
+import numpy as np
+import pytest
+import torch
+
+from lightproto import Camera, Detection, InputError, ModelError
+from lightproto.data import NOCSDataset
+from lightproto.detector import Detector, DetectorOptions, resolve_camera
+from lightproto.evaluation import detections_to_record, oracle_matches, predict_records
+from lightproto.features import build_backend
+from lightproto.geometry import rotation_angle_deg, symmetric_rotation_angle_deg
+from lightproto.metrics import evaluate
+from lightproto.modelfile import save_model_file
+from lightproto.prototypes import PrototypeBank
+from lightproto.training import TrainConfig, build_model_file
+
+from cuboid_scenes import CAM, write_cuboid_scene
+
+
+@pytest.fixture(scope="module")
+def tiny_model(tmp_path_factory):
+    torch.manual_seed(0)
+    backend = build_backend("conv", {"preset": "tiny", "input_size": [128, 160]})
+    bank = PrototypeBank.default(feature_dim=backend.feature_dim, n_vertices=300)
+    path = tmp_path_factory.mktemp("model") / "tiny.pt"
+    save_model_file(path, build_model_file(backend, bank, TrainConfig(data=("unused",)), {"note": "untrained"}))
+    return path
+
+
+@pytest.fixture(scope="module")
+def oracle_model(tmp_path_factory):
+    """An (untrained) model whose backend runs at 480x640, stride 4: oracle runs use its 120x160 cell grid."""
+    backend = build_backend("conv", {"preset": "tiny", "input_size": [480, 640]})
+    bank = PrototypeBank.default(feature_dim=backend.feature_dim, n_vertices=300)
+    path = tmp_path_factory.mktemp("oracle_model") / "full.pt"
+    save_model_file(path, build_model_file(backend, bank, TrainConfig(data=("unused",)), {}))
+    return path
+
+
+@pytest.fixture(scope="module")
+def cuboid_dataset(tmp_path_factory, tiny_model):
+    root = tmp_path_factory.mktemp("scenes")
+    bank = Detector.load(tiny_model).bank
+    rng = np.random.default_rng(0)
+    truth = [write_cuboid_scene(root / f"{i:04d}", bank, rng) for i in range(3)]
+    return root, truth
+
+
+def test_load_and_overrides(tiny_model):
+    det = Detector.load(tiny_model, solver="colmap", similarity_threshold=0.9, categories=("mug",))
+    assert det.options.solver == "colmap" and det.options.similarity_threshold == 0.9
+    assert det.categories == ("bottle", "bowl", "camera", "can", "laptop", "mug")
+    with pytest.raises(InputError, match="unknown"):
+        Detector.load(tiny_model, not_an_option=1)
+    with pytest.raises(InputError, match="categories"):
+        Detector.load(tiny_model, categories=("spoon",))
+    with pytest.raises(InputError, match="solver"):
+        Detector.load(tiny_model, solver="magic")
+
+
+def test_load_rejects_non_models(tmp_path):
+    with pytest.raises(ModelError, match="does not exist"):
+        Detector.load(tmp_path / "nope.pt")
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"\x00" * 100)
+    with pytest.raises(ModelError):
+        Detector.load(bad)
+
+
+@pytest.mark.parametrize(
+    "image, match",
+    [
+        (np.zeros((64, 64), np.uint8), "grayscale"),
+        (np.zeros((64, 64, 4), np.uint8), "alpha"),
+        (np.zeros((64, 64, 3), np.float32), "float32"),
+        (np.zeros((2, 2, 3), np.uint8), "at least"),
+        ([[0, 0, 0]], "numpy array"),
+    ],
+)
+def test_detector_rejects_bad_images(tiny_model, image, match):
+    det = Detector.load(tiny_model)
+    with pytest.raises(InputError, match=match):
+        det(image, CAM)
+
+
+@pytest.mark.parametrize(
+    "camera, match",
+    [
+        (np.eye(4), r"\(3, 3\)"),
+        (np.array([[0.0, 0, 1], [0, 1, 1], [0, 0, 1]]), "positive focal"),
+        (np.array([[np.inf, 0, 1], [0, 1, 1], [0, 0, 1]]), "finite"),
+        (Camera(500.0, 500.0, 320.0, 240.0, 100, 100), "resized"),
+    ],
+)
+def test_detector_rejects_bad_cameras(tiny_model, camera, match):
+    det = Detector.load(tiny_model)
+    with pytest.raises(InputError, match=match):
+        det(np.zeros((480, 640, 3), np.uint8), camera)
+
+
+def test_missing_or_corrupt_image_file(tiny_model, tmp_path):
+    det = Detector.load(tiny_model)
+    with pytest.raises(InputError, match="nope.png"):
+        det(str(tmp_path / "nope.png"), CAM)
+    broken = tmp_path / "broken.jpg"
+    broken.write_bytes(b"\xff\xd8\xff\xe0 not really a jpeg")
+    with pytest.raises(InputError, match="broken.jpg"):
+        det(str(broken), CAM)
+
+
+def test_blank_image_gives_empty_list_and_threads_agree(tiny_model):
+    det = Detector.load(tiny_model)
+    blank = np.full((240, 320, 3), 127, np.uint8)
+    assert det(blank, CAM.resized(320, 240)) == []
+    noise = np.random.default_rng(0).integers(0, 255, (240, 320, 3), dtype=np.uint8)
+    ref = det(noise, np.array(CAM.resized(320, 240).K))
+    out: list = []
+    threads = [threading.Thread(target=lambda: out.append(det(noise, CAM.resized(320, 240)))) for _ in range(2)]
+    [th.start() for th in threads]
+    [th.join() for th in threads]
+    assert all(len(o) == len(ref) for o in out)
+    assert [len(x) for x in det.detect_many([blank, blank], CAM.resized(320, 240))] == [0, 0]
+
+
+def test_camera_guess_warns(tiny_model):
+    with warnings.catch_warnings(record=True):
+        warnings.simplefilter("always")
+        cam = resolve_camera(None, 640, 480)
+    assert cam.width == 640 and cam.fx > 0
+
+
+def test_oracle_recovers_ground_truth_9d(tiny_model, cuboid_dataset):
+    root, truth = cuboid_dataset
+    det = Detector.load(tiny_model)
+    ds = NOCSDataset(root, camera=CAM)
+    for k, sample in enumerate(ds):
+        cats, R, t, scales, sizes = truth[k]
+        matches = oracle_matches(sample, det.bank, 4, (120, 160))
+        dets = det.solve(matches, sample.camera, 4.0)
+        assert len(dets) == len(cats)
+        for d in dets:
+            i = int(np.flatnonzero(cats == d.category_id)[0])
+            sym = d.category in ("bottle", "bowl", "can")
+            err = (symmetric_rotation_angle_deg if sym else rotation_angle_deg)(d.rotation, R[i])
+            assert err < 1.0, (d.category, err)
+            np.testing.assert_allclose(d.translation_normalized, t[i] / scales[i], atol=0.01 * np.linalg.norm(t[i] / scales[i]))
+            if not sym:
+                np.testing.assert_allclose(d.size_normalized, sizes[i], atol=0.02)
+            assert 0.0 <= d.score <= 1.0
+
+
+def test_oracle_records_score_high_and_roi_modes(oracle_model, cuboid_dataset):
+    root, _ = cuboid_dataset
+    det = Detector.load(oracle_model)
+    ds = NOCSDataset(root, camera=CAM)
+    records = predict_records(det, ds, source="oracle", progress=False)
+    per_class = evaluate(records).to_dict()["scale_agnostic"]["per_class"]
+    present = {det.categories[c - 1] for r in records for c in r["gt_class_ids"]}
+    # Categories absent from the data count as 0 in the official 6-class mean (METRICS.md): check per class.
+    for name in present:
+        assert per_class[name]["NIoU50"] > 90.0 and per_class[name]["10deg0.5d"] > 90.0, name
+    for roi in ("gt-mask", "gt-prototype"):
+        recs = predict_records(det, ds, source="oracle", roi=roi, progress=False)
+        assert [len(r["pred_class_ids"]) for r in recs] == [len(r["gt_class_ids"]) for r in recs]
+
+
+def test_detections_to_record_layout():
+    d = Detection("mug", 5, 0.8, np.eye(3), np.array([0.0, 0.0, 5.0]), np.array([0.6, 0.64, 0.48]), 0.2)
+    rec = detections_to_record([d])
+    assert rec["pred_class_ids"].tolist() == [6]
+    np.testing.assert_allclose(rec["pred_RTs"][0, :3, :3], 0.2 * np.eye(3))
+    np.testing.assert_allclose(rec["pred_RTs"][0, :3, 3], [0, 0, 1.0])
+    np.testing.assert_allclose(rec["pred_scales"][0], [0.6, 0.64, 0.48])
+
+
+def test_detector_options_validate():
+    with pytest.raises(InputError, match="fg_threshold"):
+        DetectorOptions(fg_threshold=1.5)
+    with pytest.raises(InputError, match="min_points"):
+        DetectorOptions(min_points=2)
+    with pytest.raises(InputError, match="categories"):
+        DetectorOptions(categories="mug")
