@@ -19,7 +19,7 @@ from lightproto.detector import resolve_camera
 from lightproto.imageio import read_image, write_image
 from lightproto.viz import draw_detections
 
-EXAMPLE = Path(__file__).resolve().parent / "data" / "synth_0000_color.png"
+EXAMPLE = Path(__file__).resolve().parent / "data" / "synthnocs" / "demo" / "00000" / "0003_color.png"
 EXAMPLE_CAMERA = Camera(591.0125, 590.16775, 322.525, 244.11084, 640, 480)
 
 

@@ -18,27 +18,30 @@ import numpy as np
 from lightproto import Camera, Detector
 from lightproto.imageio import read_image
 
-EXAMPLES = Path(__file__).resolve().parent / "data"
+EXAMPLES = Path(__file__).resolve().parent / "data" / "synthnocs" / "demo" / "00000"
 EXAMPLE_CAMERA = Camera(591.0125, 590.16775, 322.525, 244.11084, 640, 480)
 
 
-def frames(folder: Path):
+def frames(folder: Path, pattern: str):
     """Yield (name, RGB frame); a camera driver would yield frames the same way."""
-    for path in sorted(folder.iterdir()):
+    for path in sorted(folder.glob(pattern)):
         if path.suffix.lower() in {".png", ".jpg", ".jpeg"}:
             yield path.name, read_image(path)
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("folder", nargs="?", default=str(EXAMPLES))
+    parser.add_argument("folder", nargs="?", default=None, help="a folder of images (default: the shipped examples)")
+    parser.add_argument("--glob", default=None, help="file pattern (default: * for your folder, *_color.png for ours)")
     parser.add_argument("--fov", type=float, default=None, help="horizontal field of view (default: the example camera)")
     parser.add_argument("--threads", type=int, default=2)
     args = parser.parse_args()
 
     detector = Detector.load("default", threads=args.threads)  # load once
     totals = []
-    for name, frame in frames(Path(args.folder)):
+    folder = Path(args.folder) if args.folder else EXAMPLES
+    pattern = args.glob or ("*" if args.folder else "*_color.png")
+    for name, frame in frames(folder, pattern):
         h, w = frame.shape[:2]
         camera = Camera.from_fov(w, h, args.fov) if args.fov else EXAMPLE_CAMERA.resized(w, h)
         stages: dict[str, float] = {}

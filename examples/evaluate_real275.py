@@ -14,13 +14,13 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from lightproto import Camera, Detector
+from lightproto import Detector
 from lightproto.data import NOCSDataset
 from lightproto.data.results import result_filename, write_result
 from lightproto.evaluation import predict_records
 from lightproto.metrics import evaluate, format_report
 
-EXAMPLES = Path(__file__).resolve().parent / "data" / "synth_test"
+EXAMPLES = Path(__file__).resolve().parent / "data" / "synthnocs"
 
 
 def main() -> None:
@@ -33,9 +33,8 @@ def main() -> None:
     parser.add_argument("--results", default="results_out", help="where to write results_*.pkl")
     args = parser.parse_args()
 
-    # SynthNOCS renders with the REAL275 camera; REAL275/CAMERA25 folders pick theirs by path.
-    camera = Camera(591.0125, 590.16775, 322.525, 244.11084) if args.root == str(EXAMPLES) else None
-    dataset = NOCSDataset(args.root, split=args.split, camera=camera)
+    # REAL275/CAMERA25 folders pick their camera by subset; SynthNOCS folders carry a camera.json.
+    dataset = NOCSDataset(args.root, split=args.split)
     detector = Detector.load(args.model)
     records = predict_records(detector, dataset, source="oracle" if args.oracle else "model", limit=args.limit)
     out = Path(args.results)
