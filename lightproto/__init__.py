@@ -13,6 +13,8 @@ from .types import CATEGORIES, SYMMETRIC_CATEGORIES, Camera, Correspondences, De
 __version__ = "0.1.0"
 
 __all__ = [
+    "detect",
+    "Detector",
     "CATEGORIES",
     "SYMMETRIC_CATEGORIES",
     "Camera",
@@ -25,3 +27,13 @@ __all__ = [
     "DataError",
     "__version__",
 ]
+
+
+def __getattr__(name: str) -> object:
+    # The detector needs torch; import it on first use so that `import lightproto.solvers`
+    # (numpy, OpenCV, pycolmap only) never loads torch.
+    if name in ("detect", "Detector"):
+        from . import detector
+
+        return getattr(detector, name)
+    raise AttributeError(f"module 'lightproto' has no attribute {name!r}")

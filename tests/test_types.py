@@ -98,3 +98,19 @@ def test_detection_metric_values_and_dict():
     js = d.to_dict()
     assert js["category"] == "mug" and js["category_id"] == 5 and len(js["box_corners"]) == 8
     assert CATEGORIES[d.category_id] == "mug"
+
+
+def test_import_lightproto_does_not_import_torch_but_detector_is_reachable():
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, lightproto\n"
+        "assert 'torch' not in sys.modules, 'import lightproto loaded torch'\n"
+        "assert callable(lightproto.detect) and lightproto.Detector.__name__ == 'Detector'\n"
+        "assert 'torch' in sys.modules\n"
+        "print('ok')\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "ok"
