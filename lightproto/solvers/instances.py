@@ -4,33 +4,48 @@ This is the "spatial" strategy of shared/SOLVER_NOTES.md §3-§4, an approximati
 Progressive-X (Barath & Matas, ICCV 2019; the paper's multi-model solver) built from a
 single-model robust solver:
 
-1. **Proposal**: a robust fit (any :class:`~lightproto.solvers.PoseSolver`) on the points
-   not yet claimed, optionally on a random subset of at most ``proposal_cap`` of them
-   and verified on all. Progressive-X instead runs its proposal on all points with a
-   score that penalises already explained points; hard removal plus the final
+1. **Proposal**: a robust fit (any :class:`~lightproto.solvers.PoseSolver`) on points not
+   yet claimed. Proposals are *local*: a disc of ``local_radius`` x eps around the densest
+   remaining region of *coherent* points, i.e. points whose pixel neighbours carry nearby
+   object points (true matches of an instance nearly always do, random ones almost never;
+   the per-point form of Progressive-X's 5-D (u, v, X, Y, Z) neighbourhood). The fit uses
+   the coherent points there (at most ``proposal_cap``) and is verified on all points.
+   Global proposals over all remaining points are the fallback when coherence says nothing
+   (sparse or unstructured input). Progressive-X instead runs every proposal on all points
+   with a score that penalises already explained points; hard removal plus the final
    re-assignment has the same fixed point when instances do not share points.
 2. **Spatial coherence** instead of graph-cut local optimisation: the inliers are split
    into image-connected components (DBSCAN, ``eps`` = ``eps_factor`` x the median 5-NN
-   pixel spacing) and only the largest is kept; the model is re-estimated locally in a
-   disc around it, where this instance's inlier ratio is high, and the better of the
-   two models by support wins.
-3. **Validation**: a candidate is a duplicate if more than ``dup_fraction`` of its
-   component lies within ``eps`` of pixels already claimed, if its centre is closer
-   than ``dup_distance`` to an accepted centre, or if the Tanimoto similarity of its
-   truncated-quadratic preferences to the accepted models' compound preference
-   exceeds ``max_tanimoto`` (Progressive-X's test; it alone misses flips and shape
-   remnants, whose points are disjoint from the accepted ones, SOLVER_NOTES §3).
-   After an acceptance the footprint is cleared: every point within ``eps`` of the
-   component, and points near it whose residual is below ``clear_factor`` x threshold.
+   pixel spacing) and only the largest is kept; the model is re-estimated in a disc
+   around it, where this instance's inlier ratio is high, and the better of the two
+   models by support wins. A component that is mostly not coherent (a model fitted to
+   random matches) or collinear is a failed proposal.
+3. **Validation** (duplicates): a candidate is rejected if more than ``dup_fraction`` of
+   its component lies on claimed grid cells (accepted components with their holes filled),
+   if more than ``dup_silhouette`` of it lies inside an accepted model's projected box
+   without being in front of it (flips and remnants of that instance; an occluder in
+   front is allowed), if its centre is closer than ``dup_distance`` to an accepted
+   centre, or if the Tanimoto similarity of its truncated-quadratic preferences to the
+   accepted models' compound preference exceeds ``max_tanimoto`` (Progressive-X's test;
+   alone it misses flips and shape remnants, whose points are disjoint from the accepted
+   ones, SOLVER_NOTES §3). After an acceptance the footprint is cleared: every point
+   within ``eps`` of the component, and points near it with residual below
+   ``clear_factor`` x threshold.
 4. **Optimisation**: a simplified PEARL without the pairwise term: every point goes to
    the model with the lowest residual below the threshold, models with fewer than
    ``min_points`` points are dropped (Progressive-X's label cost), the rest are re-fitted
    by Levenberg-Marquardt; ``reassign_rounds`` times.
-5. **Termination**: ``max_failures`` consecutive failed proposals (no model, or no
-   component of ``min_points``), ``max_instances`` models or ``max_proposals`` proposals.
+5. **Termination**: ``max_failures`` failed proposals (no model, no component of
+   ``min_points``, incoherent or degenerate), no dense coherent region left,
+   ``max_instances`` models or ``max_proposals`` proposals.
 
-Units: pixels are full-image pixels, distances between centres are in the unit of the
-object points (prototype diagonals for lightproto's prototypes).
+After :func:`~lightproto.solvers.refine_9d`, two models of one instance can converge to one
+pose: :func:`suppress_duplicates` removes them.
+
+Units: pixels are full-image pixels. 3D distances (``coherence_radius``, ``dup_distance``,
+``front_margin``) are in "object diagonals": multiples of the diagonal of the bounding
+box of ``points3d``, so any unit of the object points works (lightproto's prototypes have
+a unit diagonal, so there they are plain prototype units).
 
 References:
     D. Barath, J. Matas. Progressive-X: Efficient, Anytime, Multi-Model Fitting Algorithm.
@@ -77,31 +92,35 @@ class ExtractOptions:
 
     eps_factor: float = 2.5  # x median 5-NN pixel spacing = DBSCAN eps (about 10-20 px on a stride-4 grid)
     min_samples: int = 4  # DBSCAN core-point neighbourhood size, the point itself included
-    local_refit: bool = True  # re-fit in a disc around the component; ablation: +3 recall points, -40 % FP
+    local_refit: bool = True  # re-fit in a disc around the component; SOLVER_NOTES ablation E: +3 recall
+    #   points, -40 % FP; here it beat the proposal 64 % of the time, and skipping it cost 5 recall points
     disc_factor: float = 1.5  # disc radius = disc_factor x component radius + 2 eps
     clear_factor: float = 3.0  # after acceptance also clear points near it with residual < 3 x threshold (+5 recall)
-    dup_fraction: float = 0.3  # reject a candidate with > 30 % of its component within eps of claimed pixels
+    dup_fraction: float = 0.3  # reject a candidate with > 30 % of its component on claimed grid cells (cells
+    #   of size eps holding accepted components, their holes filled: a flip patch inside an instance)
     dup_silhouette: float = 0.5  # reject a candidate with > 50 % of its component inside an accepted model's
     #   projected box, unless it is in front of that model by more than front_margin (an occluder)
-    front_margin: float = 0.3  # object-point units; flips came out up to 0.27 in front of their host (benchmark)
-    dup_distance: float = 0.2  # object-point units (prototype diagonals): reject centres closer than this
+    front_margin: float = 0.3  # object diagonals; flips came out up to 0.27 in front of their host (benchmark)
+    dup_distance: float = 0.2  # object diagonals: reject a candidate whose centre is closer than this to one
     max_tanimoto: float = 0.5  # Tanimoto of preferences above which a candidate duplicates the compound model;
-    #   the paper's 0.999 only rejects exact copies (SOLVER_NOTES §3); 0.5 also rejects re-fits of a claimed
-    #   instance, which the footprint test usually catches first (benchmarks/solvers.py, no change in recall)
-    max_failures: int = 1  # failed proposals of each kind (local, then global) that end the search: 2 in all,
-    #   SOLVER_NOTES §3's stop rule; 2 of each changed nothing on 40 benchmark images and cost 10 % more time
-    local_proposals: bool = True  # propose first in discs around the densest unclaimed image regions
+    #   Progressive-X's 0.999 only rejects exact copies (SOLVER_NOTES §3). On the benchmark the tests above
+    #   always decide first (0.5 and 0.999 gave identical results on 100 images): a last guard
+    max_failures: int = 1  # failed proposals (of each kind, local then global) that end the search; 2 gave
+    #   identical results on 100 benchmark images, 4 % slower
+    local_proposals: bool = True  # propose in discs around the densest unclaimed coherent regions; global
+    #   proposals then run only as the fallback (coherence unusable); +5 recall points on the benchmark
     local_radius: float = 8.0  # x eps: radius of a local proposal disc (SOLVER_NOTES §2.2 "local": 8 eps)
     coherence_neighbors: int = 8  # pixel neighbours checked for local consistency (seeds of local proposals)
-    coherence_radius: float = 0.1  # object-point units: a neighbour is consistent within this 3D distance
+    coherence_radius: float = 0.1  # object diagonals: a neighbour is consistent within this 3D distance
     min_coherent: int = 2  # consistent neighbours that make a point "coherent"
     fit_coherent: bool = True  # fit proposals on coherent points only (verified on all points)
     min_coherent_fraction: float = 0.3  # least coherent share of a model's component: true instances are ~99 %
     #   coherent, models fitted to random background matches 2-5 % (benchmark scenes)
     min_coherent_share: float = 0.2  # fewer coherent points than this share of the input (sparse or random
     #   matches, where neighbours say nothing): coherence is not used at all
-    max_proposals: int = 24  # proposals in all, accepted or not (Progressive-X hard-codes 10 per model count)
-    proposal_cap: int | None = 3000  # fit each proposal on at most this many points (None = all): 367 -> 284 ms
+    max_proposals: int = 24  # proposals in all, accepted or rejected; never reached on 100 benchmark images
+    #   (at most 11); Progressive-X stops after 10
+    proposal_cap: int | None = 3000  # fit each proposal on at most this many points (None = all); §4.2
     reassign_rounds: int = 2  # final re-assignment + LM rounds (simplified PEARL)
     min_spread: float = 0.05  # least sigma2/sigma1 of a model's 3D points and pixels; collinear gate (§4.3.5)
     seed: int | None = 0  # seeds the subsets and each proposal's solver seed; None = nondeterministic
@@ -291,7 +310,7 @@ def _neighbourhood(p2: F64, p3: F64, o: ExtractOptions) -> tuple[float, NDArray[
     spacing = float(np.median(d[:, min(5, k - 1)]))
     m = min(o.coherence_neighbors, k - 1)
     d3 = np.linalg.norm(p3[nb[:, 1 : m + 1]] - p3[:, None, :], axis=2)
-    return spacing, np.count_nonzero(d3 < o.coherence_radius, axis=1) >= o.min_coherent
+    return spacing, np.count_nonzero(d3 < o.coherence_radius * _diagonal(p3), axis=1) >= o.min_coherent
 
 
 def _largest_component(p2: F64, rows: NDArray[np.int64], eps: float, min_samples: int) -> NDArray[np.int64]:
@@ -379,10 +398,15 @@ def _box_silhouette_fraction(p2: F64, corners3d: F64, K: F64, R: F64, t: F64) ->
     return float(_inside_convex(p2, uv).mean())
 
 
+def _diagonal(p3: F64) -> float:
+    """Diagonal of the axis-aligned bounding box of the object points: the unit of distances in 3D."""
+    return float(np.linalg.norm(p3.max(axis=0) - p3.min(axis=0))) if len(p3) else 0.0
+
+
 def _box_corners(p3: F64) -> F64:
-    """(8, 3) corners of the centred bounding box of the object points."""
-    half = np.abs(p3).max(axis=0)
-    return np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=np.float64) * half
+    """(8, 3) corners of the axis-aligned bounding box of the object points."""
+    lo, hi = p3.min(axis=0), p3.max(axis=0)
+    return np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
 
 
 @dataclass
@@ -424,6 +448,7 @@ class _Scene:
     global_fallback: bool
     grid: _DensityGrid
     corners3d: F64
+    diagonal: float
     rng: np.random.Generator
     solver: Any
     stats: ExtractionStats
@@ -504,9 +529,9 @@ def _duplicate(sc: _Scene, R: F64, t: F64, comp: NDArray[np.int64]) -> str:
         return "footprint"
     sil = [_box_silhouette_fraction(sc.p2[comp], sc.corners3d, sc.K, m.R, m.t) for m in sc.models]
     host = int(np.argmax(sil))
-    if sil[host] > o.dup_silhouette and t[2] > sc.models[host].t[2] - o.front_margin:
+    if sil[host] > o.dup_silhouette and t[2] > sc.models[host].t[2] - o.front_margin * sc.diagonal:
         return "silhouette"
-    if min(float(np.linalg.norm(t - m.t)) for m in sc.models) < o.dup_distance:
+    if min(float(np.linalg.norm(t - m.t)) for m in sc.models) < o.dup_distance * sc.diagonal:
         return "centre"
     if tanimoto(truncated_preferences(_errors(sc.p2, sc.p3, sc.K, R, t), sc.thr), sc.compound) > o.max_tanimoto:
         return "tanimoto"
@@ -594,6 +619,17 @@ def extract_instances_with_stats(
     """:func:`extract_instances`, also returning what happened (:class:`ExtractionStats`).
 
     Arguments and the hypotheses are those of :func:`extract_instances`.
+
+    Returns:
+        The hypotheses (best first) and the statistics: proposals, re-fits, rejections
+        by reason.
+
+    Example:
+        >>> from lightproto.testing import SceneOptions, make_scene
+        >>> s = make_scene(1, SceneOptions(num_instances=(2, 2), shape_deviation=0.0))
+        >>> out = extract_instances_with_stats(s.points2d, s.points3d, s.K)
+        >>> len(out.hypotheses), out.stats.accepted
+        (2, 2)
     """
     p2, p3 = _check_pair(points2d, points3d)
     k = as_K(K)
@@ -623,6 +659,7 @@ def extract_instances_with_stats(
         not (use_coherence and o.local_proposals),
         _DensityGrid(p2, stats.eps),
         _box_corners(p3),
+        _diagonal(p3),
         np.random.default_rng(o.seed),
         solver,
         stats,

@@ -215,3 +215,14 @@ def test_preferences_and_tanimoto_known_answers():
     assert tanimoto([0.0, 0.0], [0.0, 0.0]) == 0.0
     with pytest.raises(InputError, match="b"):
         tanimoto([1.0], [1.0, 2.0])
+
+
+def test_extract_object_point_unit_does_not_matter(rigid_scene, rigid_result):
+    # 3D distances are in object diagonals: metric object points (x 0.25) give the same instances
+    s = rigid_scene
+    metric = extract_instances(s.points2d, 0.25 * s.points3d, s.K)
+    assert len(metric) == len(rigid_result.hypotheses)
+    for a, b in zip(metric, rigid_result.hypotheses, strict=True):
+        assert rotation_angle_deg(a.rotation, b.rotation) < 0.05
+        np.testing.assert_allclose(a.translation, 0.25 * b.translation, rtol=1e-3)
+        assert np.mean(a.inliers == b.inliers) > 0.99
