@@ -65,7 +65,8 @@ class RefineOptions:
 
     threshold: float = 8.0  # px; inlier threshold of the result and f_scale of the robust loss (§4.2)
     select_factor: float = 3.0  # use the points whose 6D residual is < 3 x threshold (§4.2)
-    max_points: int = 1000  # random subsample above this; 6 ms per instance at 1000 (§4.2)
+    max_points: int = 800  # random subsample above this (§4.2: 1000); on 375 extracted instances 800 kept the
+    #   recall, raised the median rotation error 0.49 -> 0.54-0.59 deg and cut the time by ~15 %
     min_points: int = 32  # fewer selected points: keep the 6D pose, refined=False (the extraction's label cost)
     loss: str = "cauchy"  # scipy least_squares loss; 9D recall from extracted 6D poses (375 instances of the
     #   benchmark scenes): soft_l1 0.92, cauchy 0.95, arctan 0.95 (SOLVER_NOTES §4.2 used soft_l1)

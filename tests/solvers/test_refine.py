@@ -125,7 +125,7 @@ def test_refine_input_errors():
 
 def test_refine_options_defaults_pinned_and_bounds_walked():
     o = RefineOptions()
-    assert (o.threshold, o.select_factor, o.max_points, o.min_points, o.loss) == (8.0, 3.0, 1000, 32, "cauchy")
+    assert (o.threshold, o.select_factor, o.max_points, o.min_points, o.loss) == (8.0, 3.0, 800, 32, "cauchy")
     assert (o.joint_aspect, o.max_log_deformation, o.deformation_prior, o.prior_px, o.seed) == (True, 1.0, 0.1, 0.15, 0)
     for name, b in RefineOptions.BOUNDS.items():
         bad = [b.low if b.low_open else (b.low - 1 if b.low is not None else None), "x"]
