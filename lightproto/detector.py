@@ -412,7 +412,7 @@ class Detector:
             image: the RGB image, passed to a scale estimator.
             timings: optional dict receiving ``pose6d`` and ``refine9d`` seconds.
         """
-        from .solvers import ExtractOptions, RefineOptions, extract_instances, get_solver, refine_9d
+        from .solvers import ExtractOptions, RefineOptions, extract_instances, get_solver, refine_9d, suppress_duplicates
 
         o = self.options
         K = camera.K
@@ -430,13 +430,19 @@ class Detector:
             t6d += time.perf_counter() - t0
             name = self.bank.categories[m.category_id]
             extent = np.asarray(self.bank.extents[m.category_id], dtype=np.float64)
+            claimed = np.zeros(len(m), dtype=np.int64)
+            for hyp in hyps:
+                claimed += hyp.inliers
+            cat_dets: list[Detection] = []
+            centres = []
             for hyp in hyps:
                 t0 = time.perf_counter()
                 R, t, d, refined = hyp.rotation, hyp.translation, np.ones(3), False
                 if o.refine:
-                    sel = hyp.inliers & m.instance_valid
-                    if np.count_nonzero(sel) >= ropts.min_points:
-                        r9 = refine_9d(m.points2d[sel], m.points3d_instance[sel], K, R, t, ropts)
+                    # This instance's points and the unclaimed ones; refine_9d selects by residual.
+                    own = ((claimed - hyp.inliers) == 0) & m.instance_valid
+                    if np.count_nonzero(own) >= ropts.min_points:
+                        r9 = refine_9d(m.points2d[own], m.points3d_instance[own], K, R, t, ropts)
                         R, t, d, refined = r9.rotation, r9.translation, r9.deformation, r9.refined
                 t9d += time.perf_counter() - t0
                 size = d * extent
@@ -459,7 +465,11 @@ class Detector:
                     if not (np.isfinite(s) and s > 0):
                         raise InputError(f"scale_estimator must return a positive finite scale, got {s}")
                     det = dataclasses.replace(det, scale=s)
-                dets.append(det)
+                cat_dets.append(det)
+                centres.append(t)
+            # Two 6D models of one instance can converge to the same 9D pose: keep the better one.
+            keep = suppress_duplicates(centres, [x.num_inliers for x in cat_dets]) if cat_dets else []
+            dets.extend(cat_dets[i] for i in keep)
         dets.sort(key=lambda x: -x.score)
         if timings is not None:
             timings["pose6d"] = t6d
