@@ -369,8 +369,16 @@ class Detector:
         t0 = time.perf_counter()
         fm = self.features(rgb)
         t1 = time.perf_counter()
+        matches, _, cell = self.match_maps(fm, rgb.shape[:2])
+        if timings is not None:
+            timings["features"] = t1 - t0
+            timings["matching"] = time.perf_counter() - t1
+        return matches, fm, cell
+
+    def match_maps(self, fm: Any, image_size: tuple[int, int]) -> tuple[list[CategoryMatches], Any, float]:
+        """Dense matches of already computed feature maps of an image of ``(H, W)`` pixels (see :meth:`match`)."""
         H, W = self.backend.input_size
-        h, w = rgb.shape[:2]
+        h, w = image_size
         su, sv = w / W, h / H
         hc, wc = fm.mean.shape[-2:]
         pixels = self._cell_pixels(int(hc), int(wc), int(fm.stride), su, sv)
@@ -389,9 +397,6 @@ class Detector:
             mopts,
             wanted,
         )
-        if timings is not None:
-            timings["features"] = t1 - t0
-            timings["matching"] = time.perf_counter() - t1
         return matches, fm, float(fm.stride) * float(np.sqrt(su * sv))
 
     def solve(

@@ -37,7 +37,14 @@ from .geometry import cell_centers
 from .matching import CategoryMatches
 from .types import CATEGORIES, Detection
 
-__all__ = ["detections_to_record", "oracle_matches", "predict_records", "evaluate_detector", "restrict_matches"]
+__all__ = [
+    "detections_to_record",
+    "oracle_matches",
+    "predict_records",
+    "evaluate_detector",
+    "restrict_matches",
+    "calibrate_similarity",
+]
 
 log = logging.getLogger(__name__)
 
@@ -274,3 +281,57 @@ def evaluate_detector(detector: Any, root: str, split: str | None, limit: int | 
     ds = NOCSDataset(root, split=split)
     records = predict_records(detector, ds, source=source, limit=limit, progress=progress)
     return evaluate(records, protocol=protocol)
+
+
+def calibrate_similarity(
+    detector: Any,
+    dataset: Sequence[Any],
+    thresholds: Sequence[float] = (0.3, 0.4, 0.5, 0.6, 0.7, 0.8),
+    metric: str = "10deg0.5d",
+    limit: int | None = 50,
+    progress: bool = True,
+) -> tuple[float, dict[float, dict[str, float]]]:
+    """Pick the similarity threshold t2 that maximises a metric on a validation split.
+
+    The paper's t2 (0.7) suits its fully trained features; a model trained briefly, or on
+    other data, has lower similarities for the same quality of match. Features are
+    computed once per image and re-matched at every threshold.
+
+    Args:
+        detector: the detector to calibrate (its other options are kept).
+        dataset: validation samples (never the test split).
+        thresholds: candidate t2 values.
+        metric: scale-agnostic metric to maximise (UniDP protocol, 6-class mean).
+        limit: images used.
+        progress: show a progress bar.
+
+    Returns:
+        ``(best_threshold, {threshold: {metric name: percent}})``.
+    """
+    from tqdm import tqdm
+
+    from .data.results import record_from_sample
+    from .metrics import evaluate
+
+    ts = [float(t) for t in thresholds]
+    if not ts:
+        raise InputError("thresholds must hold at least one value, got none")
+    records: dict[float, list[dict[str, Any]]] = {t: [] for t in ts}
+    n = len(dataset) if limit is None else min(len(dataset), int(limit))
+    for k in tqdm(range(n), disable=not progress, desc="calibrate", unit="img"):
+        sample = dataset[k]
+        fm = detector.features(sample.image)
+        for t in ts:
+            solo = _with_options(detector, dataclasses.replace(detector.options, similarity_threshold=t,
+                                                               instance_similarity_threshold=t))
+            matches, _, cell = solo.match_maps(fm, sample.image.shape[:2])
+            dets = solo.solve(matches, sample.camera, cell, sample.image)
+            rec = record_from_sample(sample, image_id=k)
+            rec.update(detections_to_record(dets, CATEGORIES))
+            records[t].append(rec)
+    table = {}
+    for t in ts:
+        mean = evaluate(records[t]).to_dict()["scale_agnostic"]["mean"]
+        table[t] = {k: mean[k] for k in ("NIoU25", "NIoU50", "5deg0.2d", "10deg0.5d")}
+    best = max(ts, key=lambda t: (table[t][metric], table[t]["NIoU50"]))
+    return best, table

@@ -186,3 +186,16 @@ def test_detector_options_validate():
         DetectorOptions(min_points=2)
     with pytest.raises(InputError, match="categories"):
         DetectorOptions(categories="mug")
+
+
+def test_calibrate_similarity_returns_a_candidate_and_table(tiny_model, cuboid_dataset):
+    from lightproto.evaluation import calibrate_similarity
+
+    root, _ = cuboid_dataset
+    det = Detector.load(tiny_model)
+    best, table = calibrate_similarity(det, NOCSDataset(root, camera=CAM), thresholds=(0.5, 0.9), limit=2,
+                                       progress=False)
+    assert best in (0.5, 0.9) and set(table) == {0.5, 0.9}
+    assert set(table[0.5]) == {"NIoU25", "NIoU50", "5deg0.2d", "10deg0.5d"}
+    with pytest.raises(InputError, match="thresholds"):
+        calibrate_similarity(det, NOCSDataset(root, camera=CAM), thresholds=(), limit=1, progress=False)
