@@ -96,6 +96,7 @@ def test_cli_errors_are_one_line(tmp_path, capsys):
 
 
 def test_cli_plots(fp_only, tmp_path, capsys):
+    pytest.importorskip("matplotlib")
     folder, _ = fp_only
     out = tmp_path / "plots"
     assert main(["evaluate", "--results", str(folder), "--plots", str(out), "--format", "json"]) == 0
