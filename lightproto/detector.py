@@ -268,6 +268,21 @@ class Detector:
             opts["categories"] = tuple(opts["categories"])
         return cls(backend, bank, DetectorOptions(**opts), scale_estimator, meta={"path": str(path), **mf.meta})
 
+    def with_options(self, **changes: Any) -> Detector:
+        """A detector sharing this one's backend and prototypes, with some options changed.
+
+        Example:
+            >>> det.with_options(max_instances=1, similarity_threshold=0.8)  # doctest: +SKIP
+        """
+        bad = sorted(set(changes) - set(DetectorOptions.field_names()))
+        if bad:
+            raise InputError(f"changes must be DetectorOptions fields, got unknown {bad}")
+        clone = Detector.__new__(Detector)
+        clone.__dict__.update(self.__dict__)
+        clone.options = dataclasses.replace(self.options, **changes)
+        clone._cells = {}
+        return clone
+
     @property
     def categories(self) -> tuple[str, ...]:
         """The model's category names, in order."""

@@ -25,7 +25,6 @@ is solved with ``max_instances=1``.
 
 from __future__ import annotations
 
-import dataclasses
 import logging
 from collections.abc import Callable, Iterable, Sequence
 from typing import Any
@@ -241,8 +240,7 @@ def predict_records(
         else:
             pixels = _cell_pixels_of(matches, hc, wc, cell, image.shape[:2], source == "oracle", detector)
             dets = []
-            one = dataclasses.replace(detector.options, max_instances=1)
-            solo = _with_options(detector, one)
+            solo = detector.with_options(max_instances=1)
             for mask, cid in _rois(sample, roi, detector.bank, boxes):
                 inside = _cell_mask_from_pixels(mask, pixels)
                 dets.extend(solo.solve(restrict_matches(matches, inside, cid), cam, cell, image))
@@ -253,13 +251,6 @@ def predict_records(
         bar.update(1)
     bar.close()
     return records
-
-
-def _with_options(detector: Any, options: Any) -> Any:
-    clone = object.__new__(type(detector))
-    clone.__dict__.update(detector.__dict__)
-    clone.options = options
-    return clone
 
 
 def _cell_pixels_of(matches: Sequence[CategoryMatches], hc: int, wc: int, cell: float, image_hw: tuple[int, int],
@@ -322,8 +313,7 @@ def calibrate_similarity(
         sample = dataset[k]
         fm = detector.features(sample.image)
         for t in ts:
-            solo = _with_options(detector, dataclasses.replace(detector.options, similarity_threshold=t,
-                                                               instance_similarity_threshold=t))
+            solo = detector.with_options(similarity_threshold=t, instance_similarity_threshold=t)
             matches, _, cell = solo.match_maps(fm, sample.image.shape[:2])
             dets = solo.solve(matches, sample.camera, cell, sample.image)
             rec = record_from_sample(sample, image_id=k)

@@ -199,3 +199,14 @@ def test_calibrate_similarity_returns_a_candidate_and_table(tiny_model, cuboid_d
     assert set(table[0.5]) == {"NIoU25", "NIoU50", "5deg0.2d", "10deg0.5d"}
     with pytest.raises(InputError, match="thresholds"):
         calibrate_similarity(det, NOCSDataset(root, camera=CAM), thresholds=(), limit=1, progress=False)
+
+
+def test_with_options_shares_model_and_validates(tiny_model):
+    det = Detector.load(tiny_model)
+    other = det.with_options(max_instances=1, similarity_threshold=0.9)
+    assert other.backend is det.backend and other.bank is det.bank
+    assert other.options.max_instances == 1 and det.options.max_instances == 10
+    with pytest.raises(InputError, match="unknown"):
+        det.with_options(nope=1)
+    with pytest.raises(InputError, match="max_instances"):
+        det.with_options(max_instances=0)
