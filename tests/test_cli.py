@@ -75,3 +75,18 @@ def test_evaluate_data_oracle_prints_tables_and_writes_results(model_path, tmp_p
     assert json.loads(capsys.readouterr().out) == report
     assert main(["evaluate", "--results", str(tmp_path / "res"), "--oracle"]) == 2
     assert "needs --data" in capsys.readouterr().err
+
+
+def test_evaluate_corruption_needs_the_robustness_extra_or_runs(model_path, tmp_path, capsys):
+    root = tmp_path / "ds"
+    bank = PrototypeBank.default(feature_dim=8, n_vertices=300)
+    write_cuboid_scene(root / "0000", bank, np.random.default_rng(1))
+    args = ["evaluate", "--data", str(root), "--model", str(model_path), "--corruption", "jpeg_compression"]
+    try:
+        import imagecorruptions  # noqa: F401
+    except ImportError:
+        assert main(args) == 2
+        assert "imagecorruptions" in capsys.readouterr().err
+    else:
+        assert main(args) == 0
+        assert "NIoU25" in capsys.readouterr().out
