@@ -93,6 +93,9 @@ class TrainConfig:
         val_every: iterations between validations (0 = only at the end when val_data is set).
         val_images: images per validation.
         inference: inference defaults written into the model file.
+        init_from: a model file (or "default") whose backend weights and vertex features
+            start the training (fine-tuning on your own data); its backend configuration and
+            prototypes replace ``backend``, ``backend_config`` and ``n_vertices``.
     """
 
     data: tuple[str, ...]
@@ -119,6 +122,7 @@ class TrainConfig:
     val_every: int = 0
     val_images: int = 50
     inference: dict[str, Any] = field(default_factory=dict)
+    init_from: str | None = None
 
     def __post_init__(self) -> None:
         if isinstance(self.data, str) or not self.data:
@@ -438,8 +442,11 @@ def train(
         torch.set_num_threads(config.threads)
     torch.manual_seed(config.seed)
     datasets = _open_datasets(config.data)
-    backend = build_backend(config.backend, config.backend_config)
-    bank = PrototypeBank.default(feature_dim=backend.feature_dim, seed=config.seed, n_vertices=config.n_vertices)
+    if config.init_from is not None:
+        backend, bank = _initial_model(config.init_from)
+    else:
+        backend = build_backend(config.backend, config.backend_config)
+        bank = PrototypeBank.default(feature_dim=backend.feature_dim, seed=config.seed, n_vertices=config.n_vertices)
     vertex_features = nn.Parameter(torch.from_numpy(np.asarray(bank.features, dtype=np.float32).copy()))
     valid = torch.from_numpy(np.asarray(bank.valid).copy())
     optimizer = torch.optim.AdamW(_param_groups(backend, vertex_features, config.weight_decay), lr=config.lr)
@@ -506,6 +513,26 @@ def train(
     model_path = out / "model.pt"
     save_model_file(model_path, build_model_file(backend, trained, config, meta))
     return model_path
+
+
+def _initial_model(path: str) -> tuple[Any, Any]:
+    """Backend and prototype bank of a model file, to start training from (fine-tuning).
+
+    The model's own backend configuration and prototypes are used (``config.backend``,
+    ``backend_config`` and ``n_vertices`` are ignored); the optimiser starts afresh.
+    """
+    from .detector import DEFAULT_MODEL
+    from .features import build_backend
+    from .modelfile import load_model_file
+    from .prototypes import PrototypeBank
+
+    mf = load_model_file(DEFAULT_MODEL if path == "default" else path)
+    backend = build_backend(mf.backend_name, mf.backend_config)
+    try:
+        backend.load_state_dict(mf.state_dict, strict=True)
+    except RuntimeError as exc:
+        raise ModelError(f"{path!r}: weights do not fit backend {mf.backend_name!r}: {exc}") from None
+    return backend, PrototypeBank.from_state(mf.prototypes)
 
 
 def _save_checkpoint(path: Path, backend: Any, vf: nn.Parameter, opt: Any, it: int, wall: float, config: TrainConfig) -> None:

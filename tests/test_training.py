@@ -105,3 +105,15 @@ def test_train_config_validates(scenes):
         TrainConfig(data=("a",), batch_size=0)
     with pytest.raises(InputError, match="resume"):
         train(_config(scenes), scenes.parent / "fresh_out", resume=True, progress=False)
+
+
+def test_train_init_from_a_model_file_fine_tunes_it(scenes, tmp_path):
+    first = train(_config(scenes, iterations=2), tmp_path / "a", progress=False)
+    tuned = train(_config(scenes, iterations=2, init_from=str(first), backend="frozen", n_vertices=999),
+                  tmp_path / "b", progress=False)
+    a, b = Detector.load(first), Detector.load(tuned)
+    assert b.backend.name == "conv" and b.bank.num_vertices.tolist() == a.bank.num_vertices.tolist()
+    sa = a.backend.state_dict()
+    sb = b.backend.state_dict()
+    assert any(not torch.equal(sa[k], sb[k]) for k in sa)  # it trained on
+    assert max(float((sa[k].float() - sb[k].float()).abs().max()) for k in sa) < 0.1  # from a's weights

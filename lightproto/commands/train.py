@@ -35,6 +35,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--val-every", type=int, default=0, help="iterations between validations (0 = at the end)")
     p.add_argument("--val-images", type=int, default=50)
     p.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.pt")
+    p.add_argument("--init-from", default=None, metavar="MODEL",
+                   help="start from a model file's weights and vertex features ('default' or a path): fine-tuning")
     p.add_argument("--stop-at", type=int, default=None, metavar="N",
                    help="stop after iteration N of the schedule (checkpoint + model written); continue later with --resume")
 
@@ -70,6 +72,7 @@ def run(args: argparse.Namespace) -> int:
         val_data=args.val_data,
         val_every=args.val_every,
         val_images=args.val_images,
+        init_from=args.init_from,
     )
     path = train(config, args.out, resume=args.resume, stop_at=args.stop_at)
     print(path)
