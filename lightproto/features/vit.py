@@ -520,7 +520,7 @@ def load_dinov2(
         raise ModelError(f"{where} is not a plain DINOv2 state dict of tensors (got {keys})")
     sd = _flatten_chunks({k: v for k, v in sd.items() if k != "mask_token"})
     want = None if arch is None else vit_options(arch)
-    # with an arch, the head count comes from it (1 is a placeholder that fits any width for the comparison)
+    # with an arch, the head count comes from it (1 divides any width, so it serves for the comparison)
     inferred = _infer_options(sd, num_heads if want is None or num_heads is not None else 1)
     if want is not None:
         # the head count and the interpolation mode are not stored in the file: they come from arch

@@ -379,7 +379,8 @@ class _WrappedSolver:
         return _errors(p2, p3, as_K(K), np.asarray(hyp.rotation, float), np.asarray(hyp.translation, float).reshape(3))
 
     def _fit(self, points2d: F64, points3d: F64, K: F64) -> tuple[F64, F64, int] | None:
-        raise NotImplementedError
+        """The backend's robust fit: ``(R, t, num_trials)`` or None; each subclass defines it."""
+        raise TypeError(f"{type(self).__name__} must define _fit")
 
     def estimate(self, points2d: ArrayLike, points3d: ArrayLike, K: Any) -> PoseHypothesis | None:
         """One robust pose of all points, or None (see the class docstring for the gates)."""
