@@ -47,7 +47,7 @@ from .geometry import box_corners, cell_centers, project_points
 from .matching import CategoryMatches, MatchOptions, match_features
 from .types import F64, Camera, Detection
 
-__all__ = ["DetectorOptions", "Detector", "detect", "default_detector", "resolve_camera", "as_camera", "DEFAULT_MODEL", "ScaleEstimator"]
+__all__ = ["DetectorOptions", "Detector", "detect", "default_detector", "resolve_camera", "as_camera", "DEFAULT_MODEL", "ScaleEstimator", "box_iou", "suppress_across_categories"]
 
 log = logging.getLogger(__name__)
 
@@ -77,6 +77,10 @@ class DetectorOptions:
         max_iters: RANSAC iterations per proposal.
         confidence: RANSAC confidence.
         refine: run the 9D refinement (False keeps the mean aspect).
+        cross_category_iou: drop a detection whose projected box overlaps a better-scoring
+            detection of another category by at least this IoU (one object, one
+            category; 0.5 by default); None keeps all, as the paper does (it suppresses only within
+            a category).
         seed: seeds every random choice of the solvers.
         threads: torch intra-op threads for the backend (None = leave torch's setting).
     """
@@ -93,6 +97,7 @@ class DetectorOptions:
     max_iters: int = 1000
     confidence: float = 0.999
     refine: bool = True
+    cross_category_iou: float | None = 0.5
     seed: int = 0
     threads: int | None = None
 
@@ -107,6 +112,8 @@ class DetectorOptions:
         check_range("max_iters", self.max_iters, 1, None, integer=True)
         check_range("confidence", self.confidence, 0.0, 1.0, low_open=True, high_open=True)
         check_range("seed", self.seed, 0, 2**31 - 1, integer=True)
+        if self.cross_category_iou is not None:
+            check_range("cross_category_iou", self.cross_category_iou, 0.0, 1.0, low_open=True)
         if self.threads is not None:
             check_range("threads", self.threads, 1, None, integer=True)
         if self.solver not in ("usac", "colmap"):
@@ -491,10 +498,83 @@ class Detector:
             keep = suppress_duplicates(centres, [x.num_inliers for x in cat_dets]) if cat_dets else []
             dets.extend(cat_dets[i] for i in keep)
         dets.sort(key=lambda x: -x.score)
+        if o.cross_category_iou is not None and len(dets) > 1:
+            boxes = np.stack([_image_box(x, K, camera) for x in dets])
+            dets = [dets[i] for i in suppress_across_categories(boxes, [x.category_id for x in dets], o.cross_category_iou)]
         if timings is not None:
             timings["pose6d"] = t6d
             timings["refine9d"] = t9d
         return dets
+
+
+def _image_box(det: Detection, K: F64, camera: Camera) -> F64:
+    """(4,) float64 ``[u0, v0, u1, v1]``: the projected 3D box's bounds, clipped to the image."""
+    corners = project_points(box_corners(det.size_normalized), det.rotation, det.translation_normalized, K)
+    if not np.isfinite(corners).all():
+        return np.zeros(4)
+    w, h = float(camera.width or 0), float(camera.height or 0)
+    lo = np.clip(corners.min(axis=0), -0.5, [w - 0.5, h - 0.5])
+    hi = np.clip(corners.max(axis=0), -0.5, [w - 0.5, h - 0.5])
+    return np.concatenate([lo, hi])
+
+
+def box_iou(a: F64, b: F64) -> F64:
+    """Pairwise IoU of axis-aligned boxes.
+
+    Args:
+        a: (N, 4) float64 ``[x0, y0, x1, y1]`` with ``x0 <= x1``, ``y0 <= y1``.
+        b: (M, 4) float64, the same.
+
+    Returns:
+        (N, M) float64 intersection over union; 0 where both areas are 0.
+
+    Example:
+        >>> box_iou(np.array([[0., 0., 2., 2.]]), np.array([[1., 0., 3., 2.], [5., 5., 6., 6.]]))
+        array([[0.33333333, 0.        ]])
+    """
+    a = np.asarray(a, dtype=np.float64).reshape(-1, 4)
+    b = np.asarray(b, dtype=np.float64).reshape(-1, 4)
+    lo = np.maximum(a[:, None, :2], b[None, :, :2])
+    hi = np.minimum(a[:, None, 2:], b[None, :, 2:])
+    inter = np.prod(np.clip(hi - lo, 0.0, None), axis=-1)
+    area_a = np.prod(a[:, 2:] - a[:, :2], axis=-1)
+    area_b = np.prod(b[:, 2:] - b[:, :2], axis=-1)
+    union = area_a[:, None] + area_b[None, :] - inter
+    return np.divide(inter, union, out=np.zeros_like(inter), where=union > 0)
+
+
+def suppress_across_categories(boxes: F64, category_ids: Sequence[int], max_iou: float) -> list[int]:
+    """Greedy suppression of detections that overlap a better one of another category.
+
+    Within a category the extraction and :func:`~lightproto.solvers.suppress_duplicates`
+    already keep one pose per instance; an object whose pixels matched two categories
+    gives one detection in each. This keeps, in the given order (best first), each box
+    whose IoU with every kept box of a different category is below ``max_iou``.
+
+    Args:
+        boxes: (N, 4) float64 image boxes ``[u0, v0, u1, v1]``, best detection first.
+        category_ids: (N,) their categories.
+        max_iou: IoU in (0, 1] from which the worse detection is dropped.
+
+    Returns:
+        Indices of the kept detections, in the given order.
+
+    Example:
+        >>> b = np.array([[0., 0., 10., 10.], [1., 1., 10., 10.], [1., 1., 10., 10.], [20., 0., 30., 9.]])
+        >>> suppress_across_categories(b, [0, 0, 1, 2], 0.5)
+        [0, 1, 3]
+    """
+    boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
+    cats = np.asarray(category_ids).reshape(-1)
+    if len(cats) != len(boxes):
+        raise InputError(f"category_ids must have {len(boxes)} entries like boxes, got {len(cats)}")
+    check_range("max_iou", max_iou, 0.0, 1.0, low_open=True)
+    iou = box_iou(boxes, boxes)
+    kept: list[int] = []
+    for i in range(len(boxes)):
+        if all(cats[j] == cats[i] or iou[i, j] < max_iou for j in kept):
+            kept.append(i)
+    return kept
 
 
 def _score(

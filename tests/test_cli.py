@@ -90,3 +90,18 @@ def test_evaluate_corruption_needs_the_robustness_extra_or_runs(model_path, tmp_
     else:
         assert main(args) == 0
         assert "NIoU25" in capsys.readouterr().out
+
+
+def test_set_overrides_detector_options(model_path, tmp_path, capsys):
+    img = tmp_path / "x.png"
+    write_image(img, np.zeros((64, 64, 3), np.uint8))
+    args = ["detect", str(img), "--model", str(model_path), "--fov", "60"]
+    assert main([*args, "--set", "similarity_threshold=0.9", "--set", 'categories=["mug"]',
+                 "--set", "cross_category_iou=null"]) == 0
+    capsys.readouterr()
+    assert main([*args, "--set", "not_an_option=1"]) == 2
+    assert "error: --set not_an_option: not a detector option" in capsys.readouterr().err
+    assert main([*args, "--set", "similarity_threshold"]) == 2
+    assert "KEY=VALUE" in capsys.readouterr().err
+    assert main([*args, "--set", "similarity_threshold=high"]) == 2
+    assert "similarity_threshold" in capsys.readouterr().err

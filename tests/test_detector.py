@@ -210,3 +210,38 @@ def test_with_options_shares_model_and_validates(tiny_model):
         det.with_options(nope=1)
     with pytest.raises(InputError, match="max_instances"):
         det.with_options(max_instances=0)
+
+
+def test_cross_category_suppression_keeps_one_label_per_object(tiny_model, cuboid_dataset):
+    import dataclasses
+
+    root, truth = cuboid_dataset
+    det = Detector.load(tiny_model)
+    sample = next(iter(NOCSDataset(root, camera=CAM)))
+    matches = oracle_matches(sample, det.bank, 4, (120, 160))
+    # The same pixels and prototype points claimed by a second category: one object, two labels.
+    first = max(matches, key=len)
+    other = next(c for c in range(len(det.categories)) if c not in {m.category_id for m in matches})
+    twin = dataclasses.replace(first, category_id=other, scores=first.scores * 0.5)
+    both = det.with_options(cross_category_iou=None).solve([*matches, twin], sample.camera, 4.0)
+    one = det.solve([*matches, twin], sample.camera, 4.0)
+    assert det.options.cross_category_iou == 0.5
+    assert len(both) == len(truth[0][0]) + 1 and other in {d.category_id for d in both}
+    assert len(one) == len(truth[0][0]) and other not in {d.category_id for d in one}
+    with pytest.raises(InputError, match="cross_category_iou"):
+        DetectorOptions(cross_category_iou=0.0)
+
+
+def test_box_iou_matches_a_pixel_count():
+    from lightproto.detector import box_iou
+
+    rng = np.random.default_rng(3)
+    lo = rng.integers(0, 20, (30, 2))
+    boxes = np.concatenate([lo, lo + rng.integers(0, 12, (30, 2))], axis=1).astype(float)
+    grid = np.zeros((30, 40, 40), bool)
+    for k, (x0, y0, x1, y1) in enumerate(boxes.astype(int)):
+        grid[k, y0:y1, x0:x1] = True
+    inter = np.einsum("ahw,bhw->ab", grid.astype(int), grid.astype(int))
+    union = grid.sum((1, 2))[:, None] + grid.sum((1, 2))[None] - inter
+    expected = np.divide(inter, union, out=np.zeros(inter.shape), where=union > 0)
+    np.testing.assert_allclose(box_iou(boxes, boxes), expected, atol=1e-12)

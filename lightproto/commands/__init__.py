@@ -1,1 +1,48 @@
 """Subcommands of the ``lightproto`` command line, one module each (see :mod:`lightproto.cli`)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from typing import Any
+
+__all__ = ["add_option_argument", "detector_overrides"]
+
+
+def add_option_argument(parser: argparse.ArgumentParser | Any) -> None:
+    """Add the repeatable ``--set KEY=VALUE`` flag for :class:`~lightproto.DetectorOptions` overrides."""
+    parser.add_argument(
+        "--set", dest="options", action="append", default=[], metavar="KEY=VALUE",
+        help="override a detector option (repeatable), e.g. --set similarity_threshold=0.5 "
+             "--set 'categories=[\"mug\"]'; VALUE is JSON (null, numbers, lists) or a plain string",
+    )
+
+
+def detector_overrides(pairs: list[str], threads: int | None = None) -> dict[str, Any]:
+    """``Detector.load`` keyword overrides from ``--set`` pairs (and ``--threads``).
+
+    Example:
+        >>> detector_overrides(["similarity_threshold=0.5", "solver=colmap", "cross_category_iou=null"], 2)
+        {'similarity_threshold': 0.5, 'solver': 'colmap', 'cross_category_iou': None, 'threads': 2}
+    """
+    from ..detector import DetectorOptions
+    from ..errors import InputError
+
+    known = DetectorOptions.field_names()
+    out: dict[str, Any] = {}
+    for pair in pairs:
+        key, sep, text = pair.partition("=")
+        key = key.strip().replace("-", "_")
+        if not sep or not key:
+            raise InputError(f"--set must be KEY=VALUE, got {pair!r}")
+        if key not in known:
+            raise InputError(f"--set {key}: not a detector option; options are {', '.join(known)}")
+        try:
+            out[key] = json.loads(text)
+        except json.JSONDecodeError:
+            out[key] = text
+        if isinstance(out[key], list):
+            out[key] = tuple(out[key])
+    if threads is not None:
+        out["threads"] = threads
+    return out

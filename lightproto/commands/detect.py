@@ -7,6 +7,8 @@ import json
 import sys
 from pathlib import Path
 
+from . import add_option_argument, detector_overrides
+
 HELP = "detect objects and their 9D poses in images (JSON + overlay PNGs)"
 
 _IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp", ".ppm", ".pgm"}
@@ -23,6 +25,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default=None, metavar="DIR", help="write <name>.json and <name>_overlay.png per image here")
     p.add_argument("--json", default=None, metavar="FILE", help="write all records to one JSON file (a list)")
     p.add_argument("--threads", type=int, default=None, help="torch threads")
+    add_option_argument(p)
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -65,7 +68,7 @@ def run(args: argparse.Namespace) -> int:
     from ..viz import draw_detections
 
     paths = _collect(args.inputs)
-    overrides = {} if args.threads is None else {"threads": args.threads}
+    overrides = detector_overrides(args.options, args.threads)
     detector = Detector.load(args.model, solver=args.solver, **overrides)
     fixed = _parse_camera(args.camera) if args.camera else None
     out_dir = Path(args.out) if args.out else None

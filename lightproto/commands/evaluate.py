@@ -1,9 +1,9 @@
 """``lightproto evaluate``: evaluate per-image results and print the paper's tables.
 
-The command has two steps: *produce records* (today: read the field's ``results_*.pkl`` with
-``--results``), then *evaluate and print* (:func:`lightproto.metrics.evaluate`, tables or JSON on stdout,
-optional plots). Other record sources (running a model over a dataset) plug into the first step as
-further members of the ``source`` argument group, leaving the second unchanged.
+The command has two steps: *produce records* (read the field's ``results_*.pkl`` with
+``--results``, or run a model over a NOCS-format dataset with ``--data``: the model, its
+oracle upper bound, RoI-restricted, or on corrupted images), then *evaluate and print*
+(:func:`lightproto.metrics.evaluate`, tables or JSON on stdout, optional plots).
 """
 
 from __future__ import annotations
@@ -12,6 +12,8 @@ import argparse
 import json
 import sys
 from typing import Any
+
+from . import add_option_argument, detector_overrides
 
 HELP = "evaluate results (results_*.pkl) or a model over a NOCS-format dataset and print the paper's tables"
 
@@ -46,6 +48,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     model.add_argument("--write-results", metavar="DIR", default=None,
                        help="also write one results_*.pkl per image into DIR (the field's layout)")
     model.add_argument("--threads", type=int, default=None, help="torch threads")
+    add_option_argument(model)
     parser.add_argument(
         "--protocol",
         choices=PROTOCOL_CHOICES,
@@ -94,7 +97,7 @@ def _run_model(args: argparse.Namespace, corruption: str | None) -> list[dict[st
     from lightproto.detector import Detector
     from lightproto.evaluation import predict_records
 
-    overrides = {} if args.threads is None else {"threads": args.threads}
+    overrides = detector_overrides(args.options, args.threads)
     detector = Detector.load(args.model, solver=args.solver, **overrides)
     dataset = NOCSDataset(args.data, split=args.split)
     roi, boxes = args.roi, None
@@ -154,10 +157,11 @@ def evaluate_and_print(records: list[dict[str, Any]], args: argparse.Namespace) 
 def _check_args(args: argparse.Namespace) -> None:
     from lightproto.errors import InputError
 
-    model_only = ("oracle", "roi", "corruption", "limit", "write_results", "split", "solver")
-    if args.results and any(getattr(args, k) not in (None, False) for k in model_only):
-        used = [k for k in model_only if getattr(args, k) not in (None, False)]
-        raise InputError(f"--{used[0].replace('_', '-')} needs --data (a model run), not --results")
+    model_only = ("oracle", "roi", "corruption", "limit", "write_results", "split", "solver", "options")
+    used = [k for k in model_only if getattr(args, k) not in (None, False, [])]
+    if args.results and used:
+        flag = "set" if used[0] == "options" else used[0].replace("_", "-")
+        raise InputError(f"--{flag} needs --data (a model run), not --results")
 
 
 def _robustness_table(args: argparse.Namespace) -> int:
