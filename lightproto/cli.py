@@ -1,4 +1,4 @@
-"""The ``lightproto`` command: ``lightproto detect|synth|train|evaluate|bench ...``.
+"""The ``lightproto`` command: ``lightproto detect|evaluate|synth|train|calibrate|solve ...``.
 
 Each subcommand lives in its own module of :mod:`lightproto.commands` and provides
 ``HELP`` (one line), ``add_arguments(parser)`` and ``run(args) -> int``. Command modules
@@ -29,7 +29,7 @@ COMMANDS: dict[str, str] = {
     "synth": "lightproto.commands.synth",
     "train": "lightproto.commands.train",
     "detect": "lightproto.commands.detect",
-    "bench": "lightproto.commands.bench",
+    "calibrate": "lightproto.commands.calibrate",
 }
 
 

@@ -105,3 +105,26 @@ def test_set_overrides_detector_options(model_path, tmp_path, capsys):
     assert "KEY=VALUE" in capsys.readouterr().err
     assert main([*args, "--set", "similarity_threshold=high"]) == 2
     assert "similarity_threshold" in capsys.readouterr().err
+
+
+def test_calibrate_writes_a_model_with_the_chosen_threshold(model_path, tmp_path, capsys):
+    from lightproto.detector import Detector
+    from lightproto.data.nocs import write_camera_file
+
+    root = tmp_path / "val"
+    bank = PrototypeBank.default(feature_dim=8, n_vertices=300)
+    write_cuboid_scene(root / "0000", bank, np.random.default_rng(1))
+    write_camera_file(root, CAM)
+    out = tmp_path / "calibrated.pt"
+    code = main(["calibrate", "--model", str(model_path), "--data", str(root), "--images", "1",
+                 "--thresholds", "0.5,0.9", "--out", str(out), "--no-progress"])
+    assert code == 0
+    table = capsys.readouterr().out
+    assert "<- chosen" in table and "10deg0.5d" in table
+    det = Detector.load(out)
+    chosen = det.meta["calibration"]["chosen"]
+    assert chosen in (0.5, 0.9)
+    assert det.options.similarity_threshold == det.options.instance_similarity_threshold == chosen
+    assert main(["calibrate", "--model", str(model_path), "--data", str(root), "--thresholds", "a,b",
+                 "--out", str(tmp_path / "x.pt")]) == 2
+    assert "--thresholds" in capsys.readouterr().err and not (tmp_path / "x.pt").exists()
