@@ -160,6 +160,10 @@ class TrainConfig:
         return d
 
 
+#: Similarity thresholds t2 tried by the in-training validation.
+VAL_THRESHOLDS = (0.3, 0.4, 0.5, 0.6, 0.7, 0.8)
+
+
 def lr_at(iteration: int, lr: float, eta_min: float, warmup: int, total: int) -> float:
     """Learning rate at an iteration: linear warm-up from 0, then cosine to ``eta_min``.
 
@@ -549,20 +553,28 @@ def _save_checkpoint(path: Path, backend: Any, vf: nn.Parameter, opt: Any, it: i
 
 
 def _validate(backend: Any, bank: Any, vf: nn.Parameter, config: TrainConfig, it: int, logf: Any) -> dict[str, float]:
-    """Quick validation: NIoU25/50 and 10deg0.5d (unidp) on the first ``val_images`` images."""
+    """Quick validation on the first ``val_images`` images (UniDP, scale-agnostic 6-class mean).
+
+    A young model's matches are less similar to their vertices than a converged one's, so
+    a fixed t2 (the paper's 0.7) reports 0 for most of a run. This re-matches the same
+    features at every threshold of :data:`VAL_THRESHOLDS` and logs the metrics at the best
+    one for 10deg0.5d, with that threshold as ``t2`` (what ``lightproto calibrate`` would
+    pick on these images). The other inference options come from ``config.inference``.
+    """
+    from .data import NOCSDataset
     from .detector import Detector, DetectorOptions
-    from .evaluation import evaluate_detector
+    from .evaluation import calibrate_similarity
 
     was_training = backend.training
     backend.eval()
     try:
         trained = bank.with_features(torch.nn.functional.normalize(vf.detach(), dim=-1).numpy())
-        opts = DetectorOptions(**({"similarity_threshold": 0.8} if not backend.has_foreground else {}))
-        det = Detector(backend, trained, opts)
+        known = DetectorOptions.field_names()
+        det = Detector(backend, trained, DetectorOptions(**{k: v for k, v in config.inference.items() if k in known}))
         root, split = parse_dataset_spec(config.val_data or "")
-        report = evaluate_detector(det, root, split, limit=config.val_images, progress=False)
-        sa = report.to_dict()["scale_agnostic"]["mean"]
-        rec = {"iteration": it, "val": {k: sa.get(k) for k in ("NIoU25", "NIoU50", "10deg0.5d")}}
+        best, table = calibrate_similarity(det, NOCSDataset(root, split=split), VAL_THRESHOLDS,
+                                           limit=config.val_images, progress=False)
+        rec = {"iteration": it, "val": {"t2": best, **{k: table[best][k] for k in ("NIoU25", "NIoU50", "10deg0.5d")}}}
         logf.write(json.dumps(rec) + "\n")
         logf.flush()
         log.info("validation at %d: %s", it, rec["val"])

@@ -117,3 +117,23 @@ def test_train_init_from_a_model_file_fine_tunes_it(scenes, tmp_path):
     sb = b.backend.state_dict()
     assert any(not torch.equal(sa[k], sb[k]) for k in sa)  # it trained on
     assert max(float((sa[k].float() - sb[k].float()).abs().max()) for k in sa) < 0.1  # from a's weights
+
+
+def test_validation_during_training_logs_metrics_at_the_best_threshold(scenes, tmp_path):
+    from lightproto.data.nocs import write_camera_file
+    from lightproto.training import VAL_THRESHOLDS
+
+    import shutil
+
+    val_root = tmp_path / "val"
+    shutil.copytree(scenes, val_root)
+    write_camera_file(val_root, CAM.resized(320, 240))
+    out = tmp_path / "run"
+    train(_config(scenes, iterations=2, val_data=str(val_root), val_every=1, val_images=2,
+                  inference={"max_instances": 2}), out, progress=False)
+    val = [json.loads(x) for x in (out / "train.jsonl").read_text().splitlines() if '"val"' in x]
+    assert [v["iteration"] for v in val] == [1, 2]
+    for v in val:
+        assert v["val"]["t2"] in VAL_THRESHOLDS
+        assert set(v["val"]) == {"t2", "NIoU25", "NIoU50", "10deg0.5d"}
+        assert all(0.0 <= v["val"][k] <= 100.0 for k in ("NIoU25", "NIoU50", "10deg0.5d"))
