@@ -50,8 +50,9 @@ def main() -> None:
         if not rows:
             continue
         means = [sum(r.get(c, math.nan) for r in rows) / len(rows) for c in COLUMNS]
-        cells = [f"{m:.2e}" if c == "lr" else f"{m:.3f}" for c, m in zip(COLUMNS, means)]
-        print(f"| {lo + 1}-{lo + args.window} | {len(rows)} | " + " | ".join(cells) + f" | {rows[-1].get('wall_s', math.nan):.0f} |")
+        cells = [f"{m:.2e}" if c == "lr" else f"{m:.3f}" for c, m in zip(COLUMNS, means, strict=True)]
+        wall = rows[-1].get("wall_s", math.nan)
+        print(f"| {lo + 1}-{lo + args.window} | {len(rows)} | " + " | ".join(cells) + f" | {wall:.0f} |")
     for rec in val:
         print(f"validation at {rec['iteration']}: {rec['val']}")
 

@@ -35,7 +35,7 @@ import threading
 import time
 import warnings
 from collections.abc import Callable, Iterable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -47,7 +47,10 @@ from .geometry import box_corners, cell_centers, project_points
 from .matching import CategoryMatches, MatchOptions, match_features
 from .types import F64, Camera, Detection
 
-__all__ = ["DetectorOptions", "Detector", "detect", "default_detector", "resolve_camera", "as_camera", "DEFAULT_MODEL", "ScaleEstimator", "box_iou", "suppress_across_categories"]
+__all__ = [
+    "DetectorOptions", "Detector", "detect", "default_detector", "resolve_camera", "as_camera", "DEFAULT_MODEL",
+    "ScaleEstimator", "box_iou", "suppress_across_categories",
+]
 
 log = logging.getLogger(__name__)
 
@@ -336,7 +339,7 @@ class Detector:
             cams: Iterable[Any] = _repeat(cameras)
         else:
             cams = cameras
-        for img, cam in zip(images, cams):
+        for img, cam in zip(images, cams, strict=False):  # cams may repeat forever
             yield self(img, cam)
 
     def _read(self, image: Any, camera: Any) -> tuple[np.ndarray, Camera]:
@@ -439,7 +442,14 @@ class Detector:
             image: the RGB image, passed to a scale estimator.
             timings: optional dict receiving ``pose6d`` and ``refine9d`` seconds.
         """
-        from .solvers import ExtractOptions, RefineOptions, extract_instances, get_solver, refine_9d, suppress_duplicates
+        from .solvers import (
+            ExtractOptions,
+            RefineOptions,
+            extract_instances,
+            get_solver,
+            refine_9d,
+            suppress_duplicates,
+        )
 
         o = self.options
         K = camera.K

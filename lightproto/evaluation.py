@@ -173,7 +173,8 @@ def _rois(sample: Any, roi: str, bank: Any, boxes: dict[str, Any] | None) -> lis
         entry = (boxes or {}).get(str(sample.path))
         if entry is None:
             return []
-        for (y1, x1, y2, x2), cid in zip(np.asarray(entry["rois"]).reshape(-1, 4), np.asarray(entry["class_ids"]).reshape(-1)):
+        rois, class_ids = np.asarray(entry["rois"]).reshape(-1, 4), np.asarray(entry["class_ids"]).reshape(-1)
+        for (y1, x1, y2, x2), cid in zip(rois, class_ids, strict=False):
             name = CATEGORIES[int(cid) - 1]
             if name not in bank.categories:
                 continue

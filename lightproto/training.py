@@ -43,7 +43,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from ._io import atomic_path, atomic_write_text
+from ._io import atomic_path
 from .errors import InputError, ModelError, check_range
 from .geometry import align_rotation_y
 from .losses import KAPPA, dice_loss, sample_at_cells, vertex_contrastive_loss

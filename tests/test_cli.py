@@ -7,8 +7,8 @@ import json
 import numpy as np
 import pytest
 import torch
-
 from cuboid_scenes import CAM, write_cuboid_scene
+
 from lightproto.cli import main
 from lightproto.features import build_backend
 from lightproto.imageio import write_image
@@ -108,8 +108,8 @@ def test_set_overrides_detector_options(model_path, tmp_path, capsys):
 
 
 def test_calibrate_writes_a_model_with_the_chosen_threshold(model_path, tmp_path, capsys):
-    from lightproto.detector import Detector
     from lightproto.data.nocs import write_camera_file
+    from lightproto.detector import Detector
 
     root = tmp_path / "val"
     bank = PrototypeBank.default(feature_dim=8, n_vertices=300)

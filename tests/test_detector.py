@@ -8,6 +8,7 @@ import warnings
 import numpy as np
 import pytest
 import torch
+from cuboid_scenes import CAM, write_cuboid_scene
 
 from lightproto import Camera, Detection, InputError, ModelError
 from lightproto.data import NOCSDataset
@@ -19,8 +20,6 @@ from lightproto.metrics import evaluate
 from lightproto.modelfile import save_model_file
 from lightproto.prototypes import PrototypeBank
 from lightproto.training import TrainConfig, build_model_file
-
-from cuboid_scenes import CAM, write_cuboid_scene
 
 
 @pytest.fixture(scope="module")

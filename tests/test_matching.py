@@ -44,7 +44,7 @@ def test_nearest_vertices_matches_brute_force_and_masks_padding():
 def test_match_features_thresholds_and_alignment():
     rng = np.random.default_rng(1)
     vf, valid, verts = _bank(rng)
-    h, w, D = 6, 8, 16
+    h, w = 6, 8
     truth_c = rng.integers(0, 3, size=(h, w))
     truth_v = rng.integers(0, 15, size=(h, w))
     mean = vf[truth_c, truth_v].permute(2, 0, 1).contiguous()  # exact matches

@@ -7,8 +7,8 @@ import json
 import numpy as np
 import pytest
 import torch
-
 from cuboid_scenes import CAM, write_cuboid_scene
+
 from lightproto import InputError
 from lightproto.data import NOCSDataset
 from lightproto.detector import Detector
@@ -66,7 +66,7 @@ def test_mix_sampler_is_deterministic_resumable_and_mixes():
 def test_lr_schedule_shape():
     lrs = [lr_at(i, 1e-3, 1e-6, 10, 100) for i in range(101)]
     assert lrs[0] == 0.0 and lrs[10] == pytest.approx(1e-3) and lrs[100] == pytest.approx(1e-6)
-    assert all(x >= y for x, y in zip(lrs[10:], lrs[11:]))
+    assert all(x >= y for x, y in zip(lrs[10:], lrs[11:], strict=False))
 
 
 def test_train_writes_loadable_model_resumes_and_is_deterministic(scenes, tmp_path):
@@ -120,10 +120,10 @@ def test_train_init_from_a_model_file_fine_tunes_it(scenes, tmp_path):
 
 
 def test_validation_during_training_logs_metrics_at_the_best_threshold(scenes, tmp_path):
+    import shutil
+
     from lightproto.data.nocs import write_camera_file
     from lightproto.training import VAL_THRESHOLDS
-
-    import shutil
 
     val_root = tmp_path / "val"
     shutil.copytree(scenes, val_root)
