@@ -25,9 +25,12 @@ def read_log(path: Path) -> tuple[dict[int, dict], list[dict]]:
     for line in path.read_text().splitlines():
         if not line.strip():
             continue
-        rec = json.loads(line)
+        try:
+            rec = json.loads(line)
+        except json.JSONDecodeError:  # the half-written last line of a live run
+            continue
         if "val" in rec:
-            val.append(rec)
+            val = [v for v in val if v["iteration"] != rec["iteration"]] + [rec]
         elif "iteration" in rec:
             train[int(rec["iteration"])] = rec
     return train, val
@@ -38,6 +41,8 @@ def main() -> None:
     parser.add_argument("log", type=Path, help="train.jsonl of a run")
     parser.add_argument("--window", type=int, default=500, help="iterations per row")
     args = parser.parse_args()
+    if args.window < 1:
+        parser.error(f"--window must be at least 1, got {args.window}")
     train, val = read_log(args.log)
     if not train:
         raise SystemExit(f"{args.log}: no training lines")

@@ -15,7 +15,7 @@ from pathlib import Path
 from lightproto import Detection, Detector
 from lightproto.data import read_sample
 from lightproto.imageio import write_image
-from lightproto.types import Correspondences
+from lightproto.types import CATEGORIES, Correspondences
 from lightproto.viz import draw_detections, draw_nocs_map, nocs_map_from_correspondences, side_by_side
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -40,9 +40,11 @@ def main() -> None:
     inst = [Correspondences(m.points2d[m.instance_valid], m.points3d_instance[m.instance_valid],
                             m.scores_instance[m.instance_valid], m.vertex_ids[m.instance_valid], m.category_id)
             for m in matches]
-    truth = [Detection(det.categories[c], int(c), 1.0, R, t / s, size, float(s))
+    # Dataset ids index lightproto.CATEGORIES; a model may list other categories or another order.
+    truth = [Detection(CATEGORIES[c], det.categories.index(CATEGORIES[c]), 1.0, R, t / s, size, float(s))
              for c, R, t, s, size in zip(sample.category_ids, sample.rotations, sample.translations, sample.scales,
-                                         sample.sizes, strict=True)]
+                                         sample.sizes, strict=True)
+             if CATEGORIES[c] in det.categories]
     panel = side_by_side(
         [draw_detections(rgb, dets, cam),
          draw_nocs_map(nocs_map_from_correspondences(mean, h, w, stride)),

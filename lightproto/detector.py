@@ -43,7 +43,7 @@ import cv2
 import numpy as np
 
 from .errors import InputError, ModelError, as_image, as_K, check_range, describe
-from .geometry import box_corners, cell_centers, project_points
+from .geometry import box_corners, cell_centers, project_points, transform_points
 from .matching import CategoryMatches, MatchOptions, match_features
 from .types import F64, Camera, Detection
 
@@ -115,6 +115,8 @@ class DetectorOptions:
         check_range("max_iters", self.max_iters, 1, None, integer=True)
         check_range("confidence", self.confidence, 0.0, 1.0, low_open=True, high_open=True)
         check_range("seed", self.seed, 0, 2**31 - 1, integer=True)
+        if not isinstance(self.refine, (bool, np.bool_)):
+            raise InputError(f"refine must be True or False, got {self.refine!r}")
         if self.cross_category_iou is not None:
             check_range("cross_category_iou", self.cross_category_iou, 0.0, 1.0, low_open=True)
         if self.threads is not None:
@@ -518,14 +520,31 @@ class Detector:
 
 
 def _image_box(det: Detection, K: F64, camera: Camera) -> F64:
-    """(4,) float64 ``[u0, v0, u1, v1]``: the projected 3D box's bounds, clipped to the image."""
-    corners = project_points(box_corners(det.size_normalized), det.rotation, det.translation_normalized, K)
-    if not np.isfinite(corners).all():
+    """(4,) float64 ``[u0, v0, u1, v1]``: bounds of the projected 3D box, in caller pixels.
+
+    Only corners in front of the camera (Z > 1e-6 in the normalised frame) are projected;
+    a box wholly behind it gives a zero-area box (IoU 0 with everything). The bounds are
+    clipped to the image when the camera knows its size.
+    """
+    corners = transform_points(box_corners(det.size_normalized), det.rotation, det.translation_normalized)
+    front = corners[corners[:, 2] > 1e-6]
+    if len(front) == 0:
         return np.zeros(4)
-    w, h = float(camera.width or 0), float(camera.height or 0)
-    lo = np.clip(corners.min(axis=0), -0.5, [w - 0.5, h - 0.5])
-    hi = np.clip(corners.max(axis=0), -0.5, [w - 0.5, h - 0.5])
+    uv = front[:, :2] / front[:, 2:3] * np.diag(K)[:2] + K[:2, 2]
+    lo, hi = uv.min(axis=0), uv.max(axis=0)
+    if camera.width is not None and camera.height is not None:
+        top = np.array([camera.width - 0.5, camera.height - 0.5])
+        lo, hi = np.clip(lo, -0.5, top), np.clip(hi, -0.5, top)
     return np.concatenate([lo, hi])
+
+
+def _as_boxes(boxes: Any, name: str) -> F64:
+    b = np.asarray(boxes, dtype=np.float64)
+    if b.ndim != 2 or b.shape[1] != 4:
+        raise InputError(f"{name} must be (N, 4) boxes [x0, y0, x1, y1], got shape {b.shape}")
+    if not np.isfinite(b).all() or (b[:, 2:] < b[:, :2]).any():
+        raise InputError(f"{name} must be finite with x0 <= x1 and y0 <= y1")
+    return b
 
 
 def box_iou(a: F64, b: F64) -> F64:
@@ -536,14 +555,17 @@ def box_iou(a: F64, b: F64) -> F64:
         b: (M, 4) float64, the same.
 
     Returns:
-        (N, M) float64 intersection over union; 0 where both areas are 0.
+        (N, M) float64 intersection over union in [0, 1]; 0 where both areas are 0.
+
+    Raises:
+        InputError: for another shape, non-finite values or inverted boxes.
 
     Example:
         >>> box_iou(np.array([[0., 0., 2., 2.]]), np.array([[1., 0., 3., 2.], [5., 5., 6., 6.]]))
         array([[0.33333333, 0.        ]])
     """
-    a = np.asarray(a, dtype=np.float64).reshape(-1, 4)
-    b = np.asarray(b, dtype=np.float64).reshape(-1, 4)
+    a = _as_boxes(a, "a")
+    b = _as_boxes(b, "b")
     lo = np.maximum(a[:, None, :2], b[None, :, :2])
     hi = np.minimum(a[:, None, 2:], b[None, :, 2:])
     inter = np.prod(np.clip(hi - lo, 0.0, None), axis=-1)
@@ -561,6 +583,10 @@ def suppress_across_categories(boxes: F64, category_ids: Sequence[int], max_iou:
     gives one detection in each. This keeps, in the given order (best first), each box
     whose IoU with every kept box of a different category is below ``max_iou``.
 
+    Being 2D, it also drops a real object of another category hidden behind a
+    better-scoring one of similar image size; a depth test cannot tell those cases apart
+    without metric scales (two categories' mean scales put one object at two depths).
+
     Args:
         boxes: (N, 4) float64 image boxes ``[u0, v0, u1, v1]``, best detection first.
         category_ids: (N,) their categories.
@@ -569,12 +595,15 @@ def suppress_across_categories(boxes: F64, category_ids: Sequence[int], max_iou:
     Returns:
         Indices of the kept detections, in the given order.
 
+    Raises:
+        InputError: for boxes that are not (N, 4), or N category ids that do not match.
+
     Example:
         >>> b = np.array([[0., 0., 10., 10.], [1., 1., 10., 10.], [1., 1., 10., 10.], [20., 0., 30., 9.]])
         >>> suppress_across_categories(b, [0, 0, 1, 2], 0.5)
         [0, 1, 3]
     """
-    boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
+    boxes = _as_boxes(boxes, "boxes")
     cats = np.asarray(category_ids).reshape(-1)
     if len(cats) != len(boxes):
         raise InputError(f"category_ids must have {len(boxes)} entries like boxes, got {len(cats)}")

@@ -298,7 +298,11 @@ def calibrate_similarity(
         progress: show a progress bar.
 
     Returns:
-        ``(best_threshold, {threshold: {metric name: percent}})``.
+        ``(best_threshold, {threshold: {metric name: percent}})``; ties go to the higher
+        NIoU50, then to the earlier candidate.
+
+    Raises:
+        InputError: for no candidates or no images.
     """
     from tqdm import tqdm
 
@@ -310,6 +314,8 @@ def calibrate_similarity(
         raise InputError("thresholds must hold at least one value, got none")
     records: dict[float, list[dict[str, Any]]] = {t: [] for t in ts}
     n = len(dataset) if limit is None else min(len(dataset), int(limit))
+    if n < 1:
+        raise InputError(f"dataset must hold at least one image to calibrate on, got {len(dataset)} (limit {limit})")
     for k in tqdm(range(n), disable=not progress, desc="calibrate", unit="img"):
         sample = dataset[k]
         fm = detector.features(sample.image)

@@ -390,7 +390,9 @@ def build_model_file(backend: Any, bank: Any, config: TrainConfig, meta: dict[st
     if not backend.has_foreground:
         inference["similarity_threshold"] = 0.8  # the paper's optimum without a foreground head
     inference.update(config.inference)
-    inference = {k: v for k, v in inference.items() if v is not None}
+    # None is stored only where it differs from the option's default (cross_category_iou=None: off).
+    defaults = dataclasses.asdict(DetectorOptions())
+    inference = {k: v for k, v in inference.items() if v is not None or defaults.get(k) is not None}
     return ModelFile(
         backend_name=backend.name,
         backend_config=backend.config,
@@ -559,7 +561,8 @@ def _validate(backend: Any, bank: Any, vf: nn.Parameter, config: TrainConfig, it
     a fixed t2 (the paper's 0.7) reports 0 for most of a run. This re-matches the same
     features at every threshold of :data:`VAL_THRESHOLDS` and logs the metrics at the best
     one for 10deg0.5d, with that threshold as ``t2`` (what ``lightproto calibrate`` would
-    pick on these images). The other inference options come from ``config.inference``.
+    pick on these images), and 10deg0.5d at every threshold as ``by_t2``. The other
+    inference options come from ``config.inference`` (except ``threads``: training owns them).
     """
     from .data import NOCSDataset
     from .detector import Detector, DetectorOptions
@@ -569,12 +572,14 @@ def _validate(backend: Any, bank: Any, vf: nn.Parameter, config: TrainConfig, it
     backend.eval()
     try:
         trained = bank.with_features(torch.nn.functional.normalize(vf.detach(), dim=-1).numpy())
-        known = DetectorOptions.field_names()
+        known = set(DetectorOptions.field_names()) - {"threads"}
         det = Detector(backend, trained, DetectorOptions(**{k: v for k, v in config.inference.items() if k in known}))
         root, split = parse_dataset_spec(config.val_data or "")
         best, table = calibrate_similarity(det, NOCSDataset(root, split=split), VAL_THRESHOLDS,
                                            limit=config.val_images, progress=False)
-        rec = {"iteration": it, "val": {"t2": best, **{k: table[best][k] for k in ("NIoU25", "NIoU50", "10deg0.5d")}}}
+        metrics = {k: table[best][k] for k in ("NIoU25", "NIoU50", "10deg0.5d")}
+        by_t2 = {str(t): row["10deg0.5d"] for t, row in table.items()}
+        rec = {"iteration": it, "val": {"t2": best, **metrics, "by_t2": by_t2}}
         logf.write(json.dumps(rec) + "\n")
         logf.flush()
         log.info("validation at %d: %s", it, rec["val"])

@@ -92,12 +92,30 @@ def test_evaluate_corruption_needs_the_robustness_extra_or_runs(model_path, tmp_
         assert "NIoU25" in capsys.readouterr().out
 
 
-def test_set_overrides_detector_options(model_path, tmp_path, capsys):
+def test_set_overrides_detector_options(model_path, tmp_path, capsys, monkeypatch):
+    from lightproto.detector import Detector
+
     img = tmp_path / "x.png"
     write_image(img, np.zeros((64, 64, 3), np.uint8))
     args = ["detect", str(img), "--model", str(model_path), "--fov", "60"]
-    assert main([*args, "--set", "similarity_threshold=0.9", "--set", 'categories=["mug"]',
-                 "--set", "cross_category_iou=null"]) == 0
+    loaded = []
+    real_load = Detector.load.__func__
+
+    def spy(cls, *a, **kw):
+        loaded.append(det := real_load(cls, *a, **kw))
+        return det
+
+    monkeypatch.setattr(Detector, "load", classmethod(spy))
+    assert main([*args, "--set", "similarity_threshold=0.9", "--set", "categories=mug,bowl",
+                 "--set", "cross_category_iou=null", "--set", "solver=colmap"]) == 0
+    o = loaded[-1].options
+    assert (o.similarity_threshold, o.categories, o.cross_category_iou, o.solver) == (0.9, ("mug", "bowl"), None, "colmap")
+    assert main([*args, "--set", "solver=colmap", "--solver", "usac", "--set", 'categories=["can"]']) == 0
+    assert loaded[-1].options.solver == "usac" and loaded[-1].options.categories == ("can",)
+    assert main([*args, "--set", "refine=False"]) == 2
+    assert "refine must be True or False" in capsys.readouterr().err
+    assert main(["evaluate", "--results", str(tmp_path), "--set", "refine=false"]) == 2
+    assert "--set needs --data" in capsys.readouterr().err
     capsys.readouterr()
     assert main([*args, "--set", "not_an_option=1"]) == 2
     assert "error: --set not_an_option: not a detector option" in capsys.readouterr().err
@@ -116,15 +134,16 @@ def test_calibrate_writes_a_model_with_the_chosen_threshold(model_path, tmp_path
     write_cuboid_scene(root / "0000", bank, np.random.default_rng(1))
     write_camera_file(root, CAM)
     out = tmp_path / "calibrated.pt"
-    code = main(["calibrate", "--model", str(model_path), "--data", str(root), "--images", "1",
+    code = main(["calibrate", "--model", str(model_path), "--data", str(tmp_path), "--split", "val", "--images", "1",
                  "--thresholds", "0.5,0.9", "--out", str(out), "--no-progress"])
     assert code == 0
     table = capsys.readouterr().out
     assert "<- chosen" in table and "10deg0.5d" in table
     det = Detector.load(out)
     chosen = det.meta["calibration"]["chosen"]
-    assert chosen in (0.5, 0.9)
+    table = det.meta["calibration"]["table"]
+    assert str(chosen) in table and table[str(chosen)]["10deg0.5d"] == max(r["10deg0.5d"] for r in table.values())
     assert det.options.similarity_threshold == det.options.instance_similarity_threshold == chosen
-    assert main(["calibrate", "--model", str(model_path), "--data", str(root), "--thresholds", "a,b",
-                 "--out", str(tmp_path / "x.pt")]) == 2
+    assert main(["calibrate", "--model", str(model_path), "--data", str(root), "--split", "0000",
+                 "--thresholds", "a,b", "--out", str(tmp_path / "x.pt")]) == 2
     assert "--thresholds" in capsys.readouterr().err and not (tmp_path / "x.pt").exists()

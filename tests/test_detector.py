@@ -244,3 +244,30 @@ def test_box_iou_matches_a_pixel_count():
     union = grid.sum((1, 2))[:, None] + grid.sum((1, 2))[None] - inter
     expected = np.divide(inter, union, out=np.zeros(inter.shape), where=union > 0)
     np.testing.assert_allclose(box_iou(boxes, boxes), expected, atol=1e-12)
+
+
+def test_suppress_across_categories_threshold_and_validation():
+    from lightproto.detector import suppress_across_categories
+
+    # IoU of [0, 10] x [0, 10] with [x, 10+x] x [0, 10]: (10 - x) / (10 + x); 0.5 at x = 10/3.
+    for x, kept in ((3.2, [0]), (3.5, [0, 1])):
+        assert suppress_across_categories(np.array([[0, 0, 10, 10], [x, 0, 10 + x, 10]], float), [0, 1], 0.5) == kept
+    # A dropped box no longer suppresses others: 2 overlaps 1 (dropped by 0) but not 0.
+    boxes = np.array([[0, 0, 10, 10], [1, 0, 11, 10], [4, 0, 14, 10]], float)
+    assert suppress_across_categories(boxes, [0, 1, 2], 0.5) == [0, 2]
+    with pytest.raises(InputError, match=r"\(N, 4\)"):
+        suppress_across_categories(np.zeros((2, 3)), [0, 1], 0.5)
+    with pytest.raises(InputError, match="x0 <= x1"):
+        suppress_across_categories(np.array([[5.0, 0, 1, 1]]), [0], 0.5)
+    with pytest.raises(InputError, match="category_ids"):
+        suppress_across_categories(np.zeros((2, 4)), [0], 0.5)
+
+
+def test_model_file_keeps_a_none_that_differs_from_the_default(tmp_path):
+    backend = build_backend("conv", {"preset": "tiny", "input_size": [64, 96]})
+    bank = PrototypeBank.default(feature_dim=backend.feature_dim, n_vertices=100)
+    config = TrainConfig(data=("unused",), inference={"cross_category_iou": None, "max_instances": 3})
+    save_model_file(tmp_path / "m.pt", build_model_file(backend, bank, config, {}))
+    det = Detector.load(tmp_path / "m.pt")
+    assert det.options.cross_category_iou is None and det.options.max_instances == 3
+    assert det.options.categories is None and det.options.threads is None

@@ -135,5 +135,7 @@ def test_validation_during_training_logs_metrics_at_the_best_threshold(scenes, t
     assert [v["iteration"] for v in val] == [1, 2]
     for v in val:
         assert v["val"]["t2"] in VAL_THRESHOLDS
-        assert set(v["val"]) == {"t2", "NIoU25", "NIoU50", "10deg0.5d"}
+        assert set(v["val"]) == {"t2", "NIoU25", "NIoU50", "10deg0.5d", "by_t2"}
+        assert [float(t) for t in v["val"]["by_t2"]] == list(VAL_THRESHOLDS)
+        assert v["val"]["10deg0.5d"] == v["val"]["by_t2"][str(v["val"]["t2"])] == max(v["val"]["by_t2"].values())
         assert all(0.0 <= v["val"][k] <= 100.0 for k in ("NIoU25", "NIoU50", "10deg0.5d"))

@@ -18,12 +18,26 @@ def add_option_argument(parser: argparse.ArgumentParser | Any) -> None:
     )
 
 
-def detector_overrides(pairs: list[str], threads: int | None = None) -> dict[str, Any]:
-    """``Detector.load`` keyword overrides from ``--set`` pairs (and ``--threads``).
+def detector_overrides(pairs: list[str], threads: int | None = None, solver: str | None = None) -> dict[str, Any]:
+    """``Detector.load`` keyword overrides from ``--set`` pairs, ``--threads`` and ``--solver``.
+
+    Args:
+        pairs: ``KEY=VALUE`` strings; VALUE is parsed as JSON (lists become tuples), else
+            kept as a string; ``categories`` also takes a comma-separated list of names.
+        threads: ``--threads``, or None.
+        solver: ``--solver``, or None; it wins over ``--set solver=...``.
+
+    Returns:
+        Keyword arguments for :meth:`lightproto.Detector.load`.
+
+    Raises:
+        InputError: for a pair without ``=`` or a key that is not a detector option.
 
     Example:
         >>> detector_overrides(["similarity_threshold=0.5", "solver=colmap", "cross_category_iou=null"], 2)
         {'similarity_threshold': 0.5, 'solver': 'colmap', 'cross_category_iou': None, 'threads': 2}
+        >>> detector_overrides(["categories=mug,bowl"], solver="usac")
+        {'categories': ('mug', 'bowl'), 'solver': 'usac'}
     """
     from ..detector import DetectorOptions
     from ..errors import InputError
@@ -41,8 +55,12 @@ def detector_overrides(pairs: list[str], threads: int | None = None) -> dict[str
             out[key] = json.loads(text)
         except json.JSONDecodeError:
             out[key] = text
+        if key == "categories" and isinstance(out[key], str):
+            out[key] = tuple(c.strip() for c in out[key].split(",") if c.strip())
         if isinstance(out[key], list):
             out[key] = tuple(out[key])
     if threads is not None:
         out["threads"] = threads
+    if solver is not None:
+        out["solver"] = solver
     return out

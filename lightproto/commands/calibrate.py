@@ -18,7 +18,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     """Arguments of ``lightproto calibrate``."""
     p.add_argument("--model", default="default", help="'default' or a model file")
     p.add_argument("--data", required=True, metavar="DIR", help="NOCS-format dataset holding the validation split")
-    p.add_argument("--split", default=None, help="subset folder of --data (e.g. val); never the test split")
+    p.add_argument("--split", required=True, help="subset folder of --data holding validation images (e.g. val); "
+                   "never the test split")
     p.add_argument("--images", type=int, default=40, help="validation images used (default 40)")
     p.add_argument("--thresholds", default=DEFAULT_THRESHOLDS, metavar="T,T,...",
                    help=f"candidate t2 values (default {DEFAULT_THRESHOLDS})")
@@ -52,8 +53,11 @@ def run(args: argparse.Namespace) -> int:
     thresholds = _parse_thresholds(args.thresholds)
     if args.images < 1:
         raise InputError(f"--images must be at least 1, got {args.images}")
-    if args.split and "test" in args.split.lower():
-        log.warning("calibrating on %r: a threshold chosen on the test split inflates its test numbers", args.split)
+    from pathlib import Path
+
+    if any("test" in part.lower() for part in (*Path(args.data).parts, args.split)):
+        log.warning("calibrating on %s::%s: a threshold chosen on test images inflates their test numbers",
+                    args.data, args.split)
     overrides = {} if args.threads is None else {"threads": args.threads}
     detector = Detector.load(args.model, **overrides)
     dataset = NOCSDataset(args.data, split=args.split)

@@ -68,8 +68,8 @@ def run(args: argparse.Namespace) -> int:
     from ..viz import draw_detections
 
     paths = _collect(args.inputs)
-    overrides = detector_overrides(args.options, args.threads)
-    detector = Detector.load(args.model, solver=args.solver, **overrides)
+    overrides = detector_overrides(args.options, args.threads, args.solver)
+    detector = Detector.load(args.model, **overrides)
     fixed = _parse_camera(args.camera) if args.camera else None
     out_dir = Path(args.out) if args.out else None
     records, failed = [], []

@@ -97,8 +97,8 @@ def _run_model(args: argparse.Namespace, corruption: str | None) -> list[dict[st
     from lightproto.detector import Detector
     from lightproto.evaluation import predict_records
 
-    overrides = detector_overrides(args.options, args.threads)
-    detector = Detector.load(args.model, solver=args.solver, **overrides)
+    overrides = detector_overrides(args.options, args.threads, args.solver)
+    detector = Detector.load(args.model, **overrides)
     dataset = NOCSDataset(args.data, split=args.split)
     roi, boxes = args.roi, None
     if roi is not None and roi not in ("gt-mask", "gt-prototype"):
