@@ -15,7 +15,7 @@ from pathlib import Path
 from lightproto import Detection, Detector
 from lightproto.data import read_sample
 from lightproto.imageio import write_image
-from lightproto.types import CATEGORIES, Correspondences
+from lightproto.types import CATEGORIES
 from lightproto.viz import draw_detections, draw_nocs_map, nocs_map_from_correspondences, side_by_side
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -37,9 +37,7 @@ def main() -> None:
     h, w = rgb.shape[:2]
     stride = max(1, int(round(cell)))
     mean = [m.correspondences() for m in matches]
-    inst = [Correspondences(m.points2d[m.instance_valid], m.points3d_instance[m.instance_valid],
-                            m.scores_instance[m.instance_valid], m.vertex_ids[m.instance_valid], m.category_id)
-            for m in matches]
+    inst = [m.instance_correspondences() for m in matches]
     # Dataset ids index lightproto.CATEGORIES; a model may list other categories or another order.
     truth = [Detection(CATEGORIES[c], det.categories.index(CATEGORIES[c]), 1.0, R, t / s, size, float(s))
              for c, R, t, s, size in zip(sample.category_ids, sample.rotations, sample.translations, sample.scales,

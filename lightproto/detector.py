@@ -224,7 +224,6 @@ class Detector:
         self._vertex_features = torch.from_numpy(np.array(bank.features, dtype=np.float32))
         self._valid = torch.from_numpy(np.array(bank.valid))
         self._vertices = torch.from_numpy(np.array(bank.vertices_padded, dtype=np.float64))
-        self._lock = threading.Lock()
         self._cells: dict[tuple[int, int], F64] = {}
 
     # ------------------------------------------------------------------ construction
@@ -292,7 +291,6 @@ class Detector:
         clone = Detector.__new__(Detector)
         clone.__dict__.update(self.__dict__)
         clone.options = dataclasses.replace(self.options, **changes)
-        clone._cells = {}
         return clone
 
     @property

@@ -131,12 +131,7 @@ def restrict_matches(matches: Sequence[CategoryMatches], inside: np.ndarray, cat
             continue
         keep = inside[m.cells[:, 0], m.cells[:, 1]]
         if keep.any():
-            out.append(
-                CategoryMatches(
-                    m.category_id, m.points2d[keep], m.cells[keep], m.points3d[keep], m.vertex_ids[keep],
-                    m.scores[keep], m.points3d_instance[keep], m.scores_instance[keep], m.instance_valid[keep],
-                )
-            )
+            out.append(m.select(keep))
     return out
 
 
@@ -218,6 +213,7 @@ def predict_records(
     if limit is not None and n_total is not None:
         n_total = min(n_total, limit)
     records = []
+    solo = detector.with_options(max_instances=1) if roi is not None else None
     bar = tqdm(total=n_total, disable=not progress, desc="evaluate", unit="img")
     for k, sample in enumerate(dataset):
         if limit is not None and k >= limit:
@@ -241,7 +237,6 @@ def predict_records(
         else:
             pixels = _cell_pixels_of(matches, hc, wc, cell, image.shape[:2], source == "oracle", detector)
             dets = []
-            solo = detector.with_options(max_instances=1)
             for mask, cid in _rois(sample, roi, detector.bank, boxes):
                 inside = _cell_mask_from_pixels(mask, pixels)
                 dets.extend(solo.solve(restrict_matches(matches, inside, cid), cam, cell, image))
@@ -316,16 +311,15 @@ def calibrate_similarity(
     n = len(dataset) if limit is None else min(len(dataset), int(limit))
     if n < 1:
         raise InputError(f"dataset must hold at least one image to calibrate on, got {len(dataset)} (limit {limit})")
+    solos = {t: detector.with_options(similarity_threshold=t, instance_similarity_threshold=t) for t in ts}
     for k in tqdm(range(n), disable=not progress, desc="calibrate", unit="img"):
         sample = dataset[k]
         fm = detector.features(sample.image)
-        for t in ts:
-            solo = detector.with_options(similarity_threshold=t, instance_similarity_threshold=t)
+        truth = record_from_sample(sample, image_id=k)
+        for t, solo in solos.items():
             matches, _, cell = solo.match_maps(fm, sample.image.shape[:2])
             dets = solo.solve(matches, sample.camera, cell, sample.image)
-            rec = record_from_sample(sample, image_id=k)
-            rec.update(detections_to_record(dets, CATEGORIES))
-            records[t].append(rec)
+            records[t].append({**truth, **detections_to_record(dets, CATEGORIES)})
     table = {}
     for t in ts:
         mean = evaluate(records[t]).to_dict()["scale_agnostic"]["mean"]

@@ -87,6 +87,20 @@ class CategoryMatches:
         """The mean-branch matches as :class:`~lightproto.types.Correspondences`."""
         return Correspondences(self.points2d, self.points3d, self.scores, self.vertex_ids, self.category_id)
 
+    def instance_correspondences(self) -> Correspondences:
+        """The valid instance-branch matches as :class:`~lightproto.types.Correspondences`."""
+        v = self.instance_valid
+        return Correspondences(
+            self.points2d[v], self.points3d_instance[v], self.scores_instance[v], self.vertex_ids[v], self.category_id
+        )
+
+    def select(self, keep: NDArray[np.bool_]) -> CategoryMatches:
+        """The rows where ``keep`` ((N,) bool) is True, both branches."""
+        return CategoryMatches(
+            self.category_id, self.points2d[keep], self.cells[keep], self.points3d[keep], self.vertex_ids[keep],
+            self.scores[keep], self.points3d_instance[keep], self.scores_instance[keep], self.instance_valid[keep],
+        )
+
 
 def nearest_vertices(
     features: torch.Tensor,

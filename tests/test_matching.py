@@ -87,3 +87,21 @@ def test_match_features_rejects_bad_shapes():
         match_features(torch.zeros(16, 4, 4), torch.zeros(16, 4, 4), None, None, vf, valid, verts, np.zeros((3, 4, 2)))
     with pytest.raises(InputError, match="fg_threshold"):
         MatchOptions(fg_threshold=2.0)
+
+
+def test_category_matches_select_and_instance_correspondences():
+    from lightproto.matching import CategoryMatches
+
+    n = 5
+    rng = np.random.default_rng(0)
+    m = CategoryMatches(2, rng.normal(size=(n, 2)), np.arange(2 * n).reshape(n, 2), rng.normal(size=(n, 3)),
+                        np.arange(n), np.linspace(0, 1, n), rng.normal(size=(n, 3)), np.linspace(1, 0, n),
+                        np.array([True, False, True, True, False]))
+    keep = np.array([True, True, False, False, True])
+    s = m.select(keep)
+    assert len(s) == 3 and s.category_id == 2
+    np.testing.assert_array_equal(s.cells, m.cells[keep])
+    np.testing.assert_array_equal(s.points3d_instance, m.points3d_instance[keep])
+    c = m.instance_correspondences()
+    np.testing.assert_array_equal(c.points3d, m.points3d_instance[m.instance_valid])
+    np.testing.assert_array_equal(c.scores, m.scores_instance[m.instance_valid])
