@@ -44,7 +44,7 @@ import torch
 from torch import nn
 
 from ._io import atomic_path
-from .errors import InputError, ModelError, check_range
+from .errors import InputError, check_range
 from .geometry import align_rotation_y
 from .losses import KAPPA, dice_loss, sample_at_cells, vertex_contrastive_loss
 from .types import SYMMETRIC_CATEGORIES, Camera
@@ -527,18 +527,10 @@ def _initial_model(path: str) -> tuple[Any, Any]:
     The model's own backend configuration and prototypes are used (``config.backend``,
     ``backend_config`` and ``n_vertices`` are ignored); the optimiser starts afresh.
     """
-    from .detector import DEFAULT_MODEL
-    from .features import build_backend
-    from .modelfile import load_model_file
-    from .prototypes import PrototypeBank
+    from .detector import Detector
 
-    mf = load_model_file(DEFAULT_MODEL if path == "default" else path)
-    backend = build_backend(mf.backend_name, mf.backend_config)
-    try:
-        backend.load_state_dict(mf.state_dict, strict=True)
-    except RuntimeError as exc:
-        raise ModelError(f"{path!r}: weights do not fit backend {mf.backend_name!r}: {exc}") from None
-    return backend, PrototypeBank.from_state(mf.prototypes)
+    detector = Detector.load(path)  # the one place that rebuilds a model file's backend and bank
+    return detector.backend, detector.bank
 
 
 def _save_checkpoint(path: Path, backend: Any, vf: nn.Parameter, opt: Any, it: int, wall: float, config: TrainConfig) -> None:

@@ -175,15 +175,12 @@ def _robustness_table(args: argparse.Namespace) -> int:
     rows = [("clean", clean)]
     for c in CORRUPTIONS:
         rows.append((c, evaluate(produce_records(args, c), protocol=args.protocol).to_dict()["scale_agnostic"]["mean"]))
-    header = f"{'corruption':<20}" + "".join(f"{n:>12}" for n in names) + f"{'rel. drop %':>14}"
-    print(header)
+    corrupted = rows[1:]
+    rows.append(("mean corrupted", {n: sum(m[n] for _, m in corrupted) / len(corrupted) for n in names}))
+    print(f"{'corruption':<20}" + "".join(f"{n:>12}" for n in names) + f"{'rel. drop %':>14}")
     for name, m in rows:
         drops = [100.0 * (1.0 - m[n] / clean[n]) if clean[n] else float("nan") for n in names]
         print(f"{name:<20}" + "".join(f"{m[n]:>12.1f}" for n in names) + f"{sum(drops) / len(drops):>14.1f}")
-    corrupted = rows[1:]
-    mean = {n: sum(m[n] for _, m in corrupted) / len(corrupted) for n in names}
-    drops = [100.0 * (1.0 - mean[n] / clean[n]) if clean[n] else float("nan") for n in names]
-    print(f"{'mean corrupted':<20}" + "".join(f"{mean[n]:>12.1f}" for n in names) + f"{sum(drops) / len(drops):>14.1f}")
     return 0
 
 

@@ -687,8 +687,8 @@ def _reassign(
     rounds = o.reassign_rounds
     assign = np.full(len(p2), -1)
     for it in range(rounds + 1):
+        res = np.stack([_errors(p2, p3, K, R, t) for R, t in poses]) if poses else np.zeros((0, len(p2)))
         while poses:  # assign, drop models below the label cost, re-assign until none is dropped
-            res = np.stack([_errors(p2, p3, K, R, t) for R, t in poses])
             best = np.argmin(res, axis=0)
             assign = np.where(res[best, np.arange(len(p2))] < thr, best, -1)
             counts = np.bincount(assign[assign >= 0], minlength=len(poses))
@@ -697,6 +697,7 @@ def _reassign(
                 break
             stats.dropped += len(poses) - len(keep)
             poses = [poses[i] for i in keep]
+            res = res[keep]  # the kept poses did not move: their residuals stand
         if not poses or it == rounds:
             break
         refit = []

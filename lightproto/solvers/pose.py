@@ -378,8 +378,8 @@ class _WrappedSolver:
         p2, p3 = _check_pair(points2d, points3d)
         return _errors(p2, p3, as_K(K), np.asarray(hyp.rotation, float), np.asarray(hyp.translation, float).reshape(3))
 
-    def _fit(self, points2d: F64, points3d: F64, K: F64) -> tuple[F64, F64, int] | None:
-        """The backend's robust fit: ``(R, t, num_trials)`` or None; each subclass defines it."""
+    def _fit(self, points2d: F64, points3d: F64, K: F64) -> tuple[F64, F64] | None:
+        """The backend's robust fit: ``(R, t)`` or None; each subclass defines it."""
         raise TypeError(f"{type(self).__name__} must define _fit")
 
     def estimate(self, points2d: ArrayLike, points3d: ArrayLike, K: Any) -> PoseHypothesis | None:
@@ -391,14 +391,10 @@ class _WrappedSolver:
         if n < o.min_inliers:
             log.debug("%s: %d points < min_inliers=%d", self.name, n, o.min_inliers)
             return None
-        return self._estimate(p2, p3, k)
-
-    def _estimate(self, p2: F64, p3: F64, k: F64) -> PoseHypothesis | None:
-        o = self.options
         fit = self._fit(p2, p3, k)
         if fit is None:
             return None
-        R, t, trials = fit
+        R, t = fit
         out = _polish(p2, p3, k, R, t, o.threshold, o.lm_rounds, o.min_inliers)
         if out is None:
             log.debug("%s: too few inliers to polish", self.name)
@@ -411,7 +407,7 @@ class _WrappedSolver:
         if not (_spread_ok(p3[inl], o.min_spread) and _spread_ok(p2[inl], o.min_spread)):
             log.debug("%s: degenerate inlier set (collinear 3D points or pixels)", self.name)
             return None
-        return PoseHypothesis(R, t, inl, float(count), int(trials))
+        return PoseHypothesis(R, t, inl, float(count))
 
     def _seed(self) -> int:
         s = self.options.seed
@@ -440,7 +436,7 @@ class UsacSolver(_WrappedSolver):
     options_class = UsacOptions
     options: UsacOptions
 
-    def _fit(self, points2d: F64, points3d: F64, K: F64) -> tuple[F64, F64, int] | None:
+    def _fit(self, points2d: F64, points3d: F64, K: F64) -> tuple[F64, F64] | None:
         o = self.options
         p = cv2.UsacParams()
         p.threshold = o.threshold
@@ -460,7 +456,7 @@ class UsacSolver(_WrappedSolver):
         if not ok or rvec is None or tvec is None or not (np.all(np.isfinite(rvec)) and np.all(np.isfinite(tvec))):
             log.debug("usac: no model")
             return None
-        return _rotation(rvec), np.asarray(tvec, dtype=np.float64).reshape(3), 0
+        return _rotation(rvec), np.asarray(tvec, dtype=np.float64).reshape(3)
 
 
 class ColmapSolver(_WrappedSolver):
@@ -490,7 +486,7 @@ class ColmapSolver(_WrappedSolver):
     options_class = ColmapOptions
     options: ColmapOptions
 
-    def _fit(self, points2d: F64, points3d: F64, K: F64) -> tuple[F64, F64, int] | None:
+    def _fit(self, points2d: F64, points3d: F64, K: F64) -> tuple[F64, F64] | None:
         import pycolmap  # imported on first use: it is a few hundred ms to load
 
         o = self.options
@@ -524,7 +520,7 @@ class ColmapSolver(_WrappedSolver):
         t = np.asarray(pose.translation, dtype=np.float64).reshape(3)
         if not (np.all(np.isfinite(R)) and np.all(np.isfinite(t))):
             return None
-        return R, t, 0
+        return R, t
 
 
 #: Solver name -> class; :func:`get_solver` looks names up here.

@@ -33,7 +33,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.spatial import cKDTree
 
 from ..errors import InputError, as_K, check_range
-from ..geometry import cell_centers, rotation_angle_deg
+from ..geometry import apply_intrinsics, cell_centers, rotation_angle_deg
 from ..types import F64, Camera
 
 __all__ = [
@@ -492,6 +492,5 @@ def residuals_at_truth(scene: CorrespondenceScene, K: ArrayLike | None = None) -
         if len(rows) == 0:
             continue
         pc = (scene.points3d[rows] * inst.deformation) @ inst.rotation.T + inst.translation
-        uv = pc[:, :2] / pc[:, 2:] * [k[0, 0], k[1, 1]] + k[:2, 2]
-        out[rows] = np.linalg.norm(uv - scene.points2d[rows], axis=1)
+        out[rows] = np.linalg.norm(apply_intrinsics(pc, k) - scene.points2d[rows], axis=1)
     return out
