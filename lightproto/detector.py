@@ -37,7 +37,7 @@ import warnings
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import cv2
 import numpy as np
@@ -46,6 +46,9 @@ from .errors import InputError, ModelError, as_image, as_K, check_range, describ
 from .geometry import box_corners, cell_centers, project_points, transform_points
 from .matching import CategoryMatches, MatchOptions, match_features
 from .types import F64, Camera, Detection
+
+if TYPE_CHECKING:
+    from .solvers import ExtractOptions, PoseSolver, RefineOptions
 
 __all__ = [
     "DetectorOptions", "Detector", "detect", "default_detector", "resolve_camera", "as_camera", "DEFAULT_MODEL",
@@ -171,7 +174,8 @@ def resolve_camera(camera: Any, width: int, height: int, path: str | os.PathLike
 
     Args:
         camera: a :class:`Camera`, a (3, 3) K, or None.
-        width, height: the image size in pixels.
+        width: the image width in pixels.
+        height: the image height in pixels.
         path: the image file, for its EXIF data.
     """
     from . import imageio
@@ -211,7 +215,9 @@ class Detector:
         if not isinstance(bank, PrototypeBank):
             raise InputError(f"bank must be a PrototypeBank, got {describe(bank)}")
         if bank.feature_dim != backend.feature_dim:
-            raise ModelError(f"prototype features are {bank.feature_dim}-d but the backend gives {backend.feature_dim}-d")
+            raise ModelError(
+                f"prototype features are {bank.feature_dim}-d but the backend gives {backend.feature_dim}-d"
+            )
         self.backend = backend.eval()
         self.bank = bank
         self.options = options or DetectorOptions()
@@ -317,7 +323,8 @@ class Detector:
         """:meth:`__call__` that also records per-stage wall times.
 
         Args:
-            image, camera: as for :meth:`__call__`.
+            image: as for :meth:`__call__`.
+            camera: as for :meth:`__call__`.
             timings: if given, receives seconds per stage: ``read``, ``features``,
                 ``matching``, ``pose6d``, ``refine9d``.
         """
@@ -442,14 +449,8 @@ class Detector:
             image: the RGB image, passed to a scale estimator.
             timings: optional dict receiving ``pose6d`` and ``refine9d`` seconds.
         """
-        from .solvers import (
-            ExtractOptions,
-            RefineOptions,
-            extract_instances,
-            get_solver,
-            refine_9d,
-            suppress_duplicates,
-        )
+        from .solvers import ExtractOptions, RefineOptions, get_solver
+        from .solvers.pose import one_blas_thread
 
         o = self.options
         K = camera.K
@@ -457,64 +458,85 @@ class Detector:
         solver = get_solver(o.solver, threshold=thr, confidence=o.confidence, max_iters=o.max_iters, seed=o.seed)
         xopts = ExtractOptions(seed=o.seed)
         ropts = RefineOptions(threshold=o.refine_threshold_cells * cell_size, seed=o.seed)
+        spent = {"pose6d": 0.0, "refine9d": 0.0}
         dets: list[Detection] = []
-        t6d = t9d = 0.0
-        for m in matches:
-            if len(m) < o.min_points:
-                continue
-            t0 = time.perf_counter()
-            hyps = extract_instances(m.points2d, m.points3d, K, solver, o.min_points, o.max_instances, xopts)
-            t6d += time.perf_counter() - t0
-            name = self.bank.categories[m.category_id]
-            extent = np.asarray(self.bank.extents[m.category_id], dtype=np.float64)
-            claimed = np.zeros(len(m), dtype=np.int64)
-            for hyp in hyps:
-                claimed += hyp.inliers
-            cat_dets: list[Detection] = []
-            centres = []
-            for hyp in hyps:
-                t0 = time.perf_counter()
-                R, t, d, refined = hyp.rotation, hyp.translation, np.ones(3), False
-                if o.refine:
-                    # This instance's points and the unclaimed ones; refine_9d selects by residual.
-                    own = ((claimed - hyp.inliers) == 0) & m.instance_valid
-                    if np.count_nonzero(own) >= ropts.min_points:
-                        r9 = refine_9d(m.points2d[own], m.points3d_instance[own], K, R, t, ropts)
-                        R, t, d, refined = r9.rotation, r9.translation, r9.deformation, r9.refined
-                t9d += time.perf_counter() - t0
-                size = d * extent
-                k = float(np.linalg.norm(size))
-                inl_pix = m.points2d[hyp.inliers]
-                score = _score(inl_pix, m.scores[hyp.inliers], R, t / k, size / k, K, camera, cell_size)
-                det = Detection(
-                    category=name,
-                    category_id=int(m.category_id),
-                    score=score,
-                    rotation=R,
-                    translation_normalized=t / k,
-                    size_normalized=size / k,
-                    scale=float(self.bank.mean_scales[m.category_id]),
-                    inlier_pixels=inl_pix,
-                    refined=refined,
-                )
-                if self.scale_estimator is not None and image is not None:
-                    s = float(self.scale_estimator(name, det, image))
-                    if not (np.isfinite(s) and s > 0):
-                        raise InputError(f"scale_estimator must return a positive finite scale, got {s}")
-                    det = dataclasses.replace(det, scale=s)
-                cat_dets.append(det)
-                centres.append(t)
-            # Two 6D models of one instance can converge to the same 9D pose: keep the better one.
-            keep = suppress_duplicates(centres, [x.num_inliers for x in cat_dets]) if cat_dets else []
-            dets.extend(cat_dets[i] for i in keep)
+        with one_blas_thread():  # once per image, not once per solver call
+            for m in matches:
+                if len(m) >= o.min_points:
+                    dets += self._category_detections(m, camera, cell_size, solver, xopts, ropts, image, spent)
         dets.sort(key=lambda x: -x.score)
         if o.cross_category_iou is not None and len(dets) > 1:
             boxes = np.stack([_image_box(x, K, camera) for x in dets])
-            dets = [dets[i] for i in suppress_across_categories(boxes, [x.category_id for x in dets], o.cross_category_iou)]
+            kept = suppress_across_categories(boxes, [x.category_id for x in dets], o.cross_category_iou)
+            dets = [dets[i] for i in kept]
         if timings is not None:
-            timings["pose6d"] = t6d
-            timings["refine9d"] = t9d
+            timings.update(spent)
         return dets
+
+    def _category_detections(
+        self,
+        m: CategoryMatches,
+        camera: Camera,
+        cell_size: float,
+        solver: PoseSolver,
+        xopts: ExtractOptions,
+        ropts: RefineOptions,
+        image: np.ndarray | None,
+        spent: dict[str, float],
+    ) -> list[Detection]:
+        """Detections of one category: 6D extraction, 9D refinement, scores, duplicate removal.
+
+        ``spent`` accumulates the seconds of the ``pose6d`` and ``refine9d`` stages.
+        """
+        from .solvers import extract_instances, refine_9d, suppress_duplicates
+
+        o = self.options
+        K = camera.K
+        t0 = time.perf_counter()
+        hyps = extract_instances(m.points2d, m.points3d, K, solver, o.min_points, o.max_instances, xopts)
+        spent["pose6d"] += time.perf_counter() - t0
+        name = self.bank.categories[m.category_id]
+        extent = np.asarray(self.bank.extents[m.category_id], dtype=np.float64)
+        claimed = np.zeros(len(m), dtype=np.int64)
+        for hyp in hyps:
+            claimed += hyp.inliers
+        dets: list[Detection] = []
+        centres = []
+        for hyp in hyps:
+            t0 = time.perf_counter()
+            R, t, d, refined = hyp.rotation, hyp.translation, np.ones(3), False
+            if o.refine:
+                # This instance's points and the unclaimed ones; refine_9d selects by residual.
+                own = ((claimed - hyp.inliers) == 0) & m.instance_valid
+                if np.count_nonzero(own) >= ropts.min_points:
+                    r9 = refine_9d(m.points2d[own], m.points3d_instance[own], K, R, t, ropts)
+                    R, t, d, refined = r9.rotation, r9.translation, r9.deformation, r9.refined
+            spent["refine9d"] += time.perf_counter() - t0
+            size = d * extent
+            k = float(np.linalg.norm(size))
+            inl_pix = m.points2d[hyp.inliers]
+            score = _score(inl_pix, m.scores[hyp.inliers], R, t / k, size / k, K, camera, cell_size)
+            det = Detection(
+                category=name,
+                category_id=int(m.category_id),
+                score=score,
+                rotation=R,
+                translation_normalized=t / k,
+                size_normalized=size / k,
+                scale=float(self.bank.mean_scales[m.category_id]),
+                inlier_pixels=inl_pix,
+                refined=refined,
+            )
+            if self.scale_estimator is not None and image is not None:
+                s = float(self.scale_estimator(name, det, image))
+                if not (np.isfinite(s) and s > 0):
+                    raise InputError(f"scale_estimator must return a positive finite scale, got {s}")
+                det = dataclasses.replace(det, scale=s)
+            dets.append(det)
+            centres.append(t)
+        # Two 6D models of one instance can converge to the same 9D pose: keep the better one.
+        keep = suppress_duplicates(centres, [x.num_inliers for x in dets]) if dets else []
+        return [dets[i] for i in keep]
 
 
 def _image_box(det: Detection, K: F64, camera: Camera) -> F64:

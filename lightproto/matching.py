@@ -39,13 +39,13 @@ class MatchOptions:
             (REAL275 config 0.7; 0.8 is the paper's optimum without a foreground head).
         instance_similarity_threshold: t2 for the instance branch (same default).
         chunk_cells: cells matched per matrix product; bounds memory to about
-            ``chunk_cells * C * V * 4`` bytes.
+            ``chunk_cells * C * V * 4`` bytes (14 MB for 6 categories of 576 slots).
     """
 
     fg_threshold: float = 0.5
     similarity_threshold: float = 0.7
     instance_similarity_threshold: float = 0.7
-    chunk_cells: int = 4096
+    chunk_cells: int = 1024  # 4096 took 25-38 ms for 6.7k cells against 3.5k slots, 1024 18-19 ms, 256 21-24 ms
 
     def __post_init__(self) -> None:
         check_range("fg_threshold", self.fg_threshold, 0.0, 1.0)
@@ -106,7 +106,7 @@ def nearest_vertices(
     features: torch.Tensor,
     vertex_features: torch.Tensor,
     valid: torch.Tensor,
-    chunk_cells: int = 4096,
+    chunk_cells: int = 1024,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Best vertex over all categories for each feature row.
 
@@ -132,17 +132,23 @@ def nearest_vertices(
     P = features.shape[0]
     best_score = torch.empty(P, dtype=features.dtype)
     best_slot = torch.empty(P, dtype=torch.int64)
+    # One similarity buffer for all chunks: a fresh (chunk, C*V) tensor per chunk is a
+    # fresh mmap, and its page faults cost more than the product (6.7k cells x 3.5k
+    # slots: 90 ms with 4096-cell chunks allocated each time, 19 ms with one buffer).
+    buffer = torch.empty(min(chunk_cells, P), C * V, dtype=features.dtype)
     for start in range(0, P, chunk_cells):
-        sim = features[start : start + chunk_cells] @ flat.T + penalty
-        s, i = sim.max(dim=1)
-        best_score[start : start + chunk_cells] = s
-        best_slot[start : start + chunk_cells] = i
+        stop = min(start + chunk_cells, P)
+        sim = buffer[: stop - start]
+        torch.mm(features[start:stop], flat.T, out=sim)
+        sim += penalty
+        torch.max(sim, dim=1, out=(best_score[start:stop], best_slot[start:stop]))
     return best_score, best_slot // V, best_slot % V
 
 
 def _as_chw(x: torch.Tensor, name: str) -> torch.Tensor:
     if not isinstance(x, torch.Tensor) or x.ndim != 3:
-        raise InputError(f"{name} must be a (D, h, w) tensor, got {type(x).__name__} of shape {getattr(x, 'shape', None)}")
+        shape = getattr(x, "shape", None)
+        raise InputError(f"{name} must be a (D, h, w) tensor, got {type(x).__name__} of shape {shape}")
     return x
 
 
@@ -188,7 +194,9 @@ def match_features(
         raise InputError(f"vertex_features must be (C, V, {D}), got {tuple(vertex_features.shape)}")
     C, V, _ = vertex_features.shape
     if tuple(valid.shape) != (C, V) or tuple(vertices.shape) != (C, V, 3):
-        raise InputError(f"valid must be {(C, V)} and vertices {(C, V, 3)}, got {tuple(valid.shape)}, {tuple(vertices.shape)}")
+        raise InputError(
+            f"valid must be {(C, V)} and vertices {(C, V, 3)}, got {tuple(valid.shape)}, {tuple(vertices.shape)}"
+        )
     pix = np.asarray(pixels, dtype=np.float64)
     if pix.shape != (h, w, 2):
         raise InputError(f"pixels must be {(h, w, 2)}, got {pix.shape}")

@@ -21,13 +21,14 @@ def _bank(rng: np.random.Generator, C: int = 3, V: int = 20, D: int = 16):
     return vf, valid, verts
 
 
-def test_nearest_vertices_matches_brute_force_and_masks_padding():
+@pytest.mark.parametrize("chunk_cells", [1, 64, 300, 4096])  # one row, a partial last chunk, exact, larger
+def test_nearest_vertices_matches_brute_force_and_masks_padding(chunk_cells):
     rng = np.random.default_rng(0)
     vf, valid, _ = _bank(rng)
     feats = _unit(torch.from_numpy(rng.normal(size=(300, 16))).float())
     # Make some rows identical to a padded slot: they must not match it.
     feats[:5] = vf[0, 17]
-    s, c, v = nearest_vertices(feats, vf, valid, chunk_cells=64)
+    s, c, v = nearest_vertices(feats, vf, valid, chunk_cells=chunk_cells)
     for p in range(feats.shape[0]):  # Python double loop reference
         best = (-np.inf, -1, -1)
         for ci in range(vf.shape[0]):

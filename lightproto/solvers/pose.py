@@ -20,6 +20,9 @@ from __future__ import annotations
 import dataclasses
 import logging
 import math
+from collections.abc import Iterator
+from contextlib import contextmanager
+from contextvars import ContextVar
 from dataclasses import dataclass
 from typing import Any, ClassVar, Protocol, runtime_checkable
 
@@ -49,14 +52,31 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 
-def one_blas_thread() -> threadpool_limits:
+_BLAS_LIMITED: ContextVar[bool] = ContextVar("lightproto_blas_limited", default=False)
+
+
+@contextmanager
+def one_blas_thread() -> Iterator[None]:
     """A context that runs numpy / scipy linear algebra on one BLAS thread, restoring it after.
 
     The solvers do many small decompositions (SVDs of 2000 x 8 Jacobians, 3 x 3 spreads);
     multi-threaded OpenBLAS makes each of them up to 100x slower on a busy machine
     (measured here: 47 ms against 0.36 ms for a 2003 x 8 SVD). Nothing global changes.
+
+    Nested use does nothing inside an outer one (the limit already holds): entering
+    scans the loaded libraries (about 1-2 ms), which a caller that runs many solver
+    calls, like :meth:`lightproto.Detector.solve`, then pays once per image instead of
+    once per call.
     """
-    return threadpool_limits(limits=1, user_api="blas")
+    if _BLAS_LIMITED.get():
+        yield
+        return
+    token = _BLAS_LIMITED.set(True)
+    try:
+        with threadpool_limits(limits=1, user_api="blas"):
+            yield
+    finally:
+        _BLAS_LIMITED.reset(token)
 
 
 _SEED_BOUNDS = Interval(0, 2**31 - 1, integer=True, optional=True)
@@ -89,8 +109,10 @@ class PoseSolver(Protocol):
 class UsacOptions:
     """Options of the OpenCV USAC backend (``cv2.solvePnPRansac`` with ``cv2.UsacParams``).
 
-    Score MAGSAC++ with sigma-consensus++ local optimisation (sample 50, 10 iterations),
-    the same as ``flags=cv2.USAC_MAGSAC`` (SOLVER_NOTES §1.1, §4.2).
+    Score MAGSAC++ (SOLVER_NOTES §1.1, §4.2). Local optimisation is off by default:
+    the wrapper's LM polish does its job at an eighth of the cost (``lo_iterations``).
+    ``lo_iterations=10, lo_sample_size=50`` gives ``flags=cv2.USAC_MAGSAC``'s
+    sigma-consensus++.
     """
 
     threshold: float = 8.0  # px, full image; SOLVER_NOTES §4.2: 4 -> 8 px gave 6D recall 0.746 -> 0.833
@@ -101,10 +123,12 @@ class UsacOptions:
     min_spread: float = 0.05  # least sigma2/sigma1 of the inliers' 3D points and pixels; collinear gate (§4.3.5)
     lm_rounds: int = 2  # cv2.solvePnPRefineLM + re-selection rounds; LM still lowers rotation error 15 % (§1.1)
     sampler: str = "uniform"  # "uniform" | "napsac"; NAPSAC: +3-10 recall points, 1.5-3x more FP (§2.4)
-    lo_iterations: int = 5  # sigma-consensus++ LO iterations; 0 = no LO. USAC_MAGSAC's 10 x 50-point LO gave
-    #   the same recall / FP / errors as 5 x 20 on 120 benchmark images (0.917 / 0.33 vs 0.912 / 0.33; the LM
-    #   polish follows either way) at 253 vs 178 ms per image
-    lo_sample_size: int = 20  # points per LO sample (USAC_MAGSAC's: 50; see lo_iterations)
+    lo_iterations: int = 0  # sigma-consensus++ LO iterations; 0 = no LO (the LM polish below refines anyway).
+    #   USAC_MAGSAC's 10 x 50-point LO gave the same recall / FP / errors as 5 x 20 on 120 benchmark images
+    #   (0.917 / 0.33 vs 0.912 / 0.33), and 5 x 20 the same as none on 100 (9D recall 0.915 both, FP 0.32 vs
+    #   0.33, rotation 0.49 vs 0.51 deg; SynthNOCS val NIoU25 13.8 vs 13.5, 10deg0.5d 9.4 vs 9.5), while LO
+    #   was 78 % of the solvePnPRansac time in the detector (8.3 vs 1.0 ms median per call)
+    lo_sample_size: int = 20  # points per LO sample when lo_iterations > 0 (USAC_MAGSAC's: 50)
 
     BOUNDS: ClassVar[dict[str, Interval]] = {
         "threshold": Interval(0.0, None, low_open=True),

@@ -223,7 +223,7 @@ def test_options_defaults_are_pinned():
         min_spread=0.05,
         lm_rounds=2,
         sampler="uniform",
-        lo_iterations=5,
+        lo_iterations=0,
         lo_sample_size=20,
     )
     assert ColmapOptions() == ColmapOptions(
@@ -308,3 +308,34 @@ def test_solver_options_type_is_checked():
 
     with pytest.raises(InputError, match="options"):
         UsacSolver(ColmapOptions())
+
+
+def _blas_threads() -> list[int]:
+    from threadpoolctl import threadpool_info
+
+    return [lib["num_threads"] for lib in threadpool_info() if lib["user_api"] == "blas"]
+
+
+def test_one_blas_thread_limits_nests_and_restores(monkeypatch):
+    from lightproto.solvers import pose
+
+    before = _blas_threads()
+    scans = []
+    real = pose.threadpool_limits
+    monkeypatch.setattr(pose, "threadpool_limits", lambda **kw: scans.append(kw) or real(**kw))
+    with pose.one_blas_thread():
+        assert set(_blas_threads()) <= {1}
+        with pose.one_blas_thread():  # nested: the outer limit holds, no second library scan
+            assert set(_blas_threads()) <= {1}
+        assert set(_blas_threads()) <= {1}
+        with pytest.raises(ValueError), pose.one_blas_thread():
+            raise ValueError("inner failure")
+        assert set(_blas_threads()) <= {1}
+    assert len(scans) == 1
+    assert _blas_threads() == before
+    with pytest.raises(ValueError), pose.one_blas_thread():
+        raise ValueError("outer failure")
+    assert _blas_threads() == before
+    with pose.one_blas_thread():  # the outer context was left: a new one limits again
+        assert set(_blas_threads()) <= {1}
+    assert len(scans) == 3
