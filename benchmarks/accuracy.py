@@ -21,7 +21,9 @@ from lightproto.detector import Detector
 from lightproto.evaluation import predict_records
 from lightproto.metrics import evaluate
 
-COLUMNS = ("NIoU25", "NIoU50", "NIoU75", "5deg0.2d", "5deg0.5d", "10deg0.2d", "10deg0.5d", "0.2d", "0.5d", "5deg", "10deg")
+COLUMNS = (
+    "NIoU25", "NIoU50", "NIoU75", "5deg0.2d", "5deg0.5d", "10deg0.2d", "10deg0.5d", "0.2d", "0.5d", "5deg", "10deg"
+)
 #: The paper's REAL275 numbers (UniDP, Table 1) for the columns it reports.
 PAPER_REAL275 = {"NIoU25": 75.2, "NIoU50": 53.7, "NIoU75": 19.2, "5deg0.2d": 25.1, "10deg0.5d": 66.1, "0.5d": 83.7,
                  "10deg": 68.8}
@@ -60,7 +62,8 @@ def main() -> None:
     for name, m, spi in rows:
         print(f"| {name:<32} | " + " | ".join(f"{m[c]:>9.1f}" for c in COLUMNS) + f" | {spi:5.2f} |")
     print(f"| {'paper, REAL275 (Table 1)':<32} | "
-          + " | ".join(f"{PAPER_REAL275[c]:>9.1f}" if c in PAPER_REAL275 else f"{'-':>9}" for c in COLUMNS) + " |   -   |")
+          + " | ".join(f"{PAPER_REAL275[c]:>9.1f}" if c in PAPER_REAL275 else f"{'-':>9}" for c in COLUMNS)
+          + " |   -   |")
     if args.json:
         with open(args.json, "w", encoding="utf-8") as f:
             json.dump(reports, f, indent=1)

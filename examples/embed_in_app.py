@@ -33,7 +33,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("folder", nargs="?", default=None, help="a folder of images (default: the shipped examples)")
     parser.add_argument("--glob", default=None, help="file pattern (default: * for your folder, *_color.png for ours)")
-    parser.add_argument("--fov", type=float, default=None, help="horizontal field of view (default: the example camera)")
+    parser.add_argument("--fov", type=float, default=None,
+                        help="horizontal field of view (default: the example camera)")
     parser.add_argument("--threads", type=int, default=2)
     args = parser.parse_args()
 

@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Callable, Iterable, Sequence
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -46,6 +46,14 @@ __all__ = [
 ]
 
 log = logging.getLogger(__name__)
+
+
+class IndexedSamples(Protocol):
+    """A sized, int-indexed collection of samples (e.g. a :class:`~lightproto.data.NOCSDataset` or a list)."""
+
+    def __len__(self) -> int: ...
+
+    def __getitem__(self, index: int, /) -> Any: ...
 
 
 def detections_to_record(detections: Sequence[Detection], categories: Sequence[str] = CATEGORIES) -> dict[str, Any]:
@@ -123,7 +131,9 @@ def oracle_matches(sample: Any, bank: Any, stride: float, cell_grid: tuple[int, 
     return out
 
 
-def restrict_matches(matches: Sequence[CategoryMatches], inside: np.ndarray, category_id: int | None) -> list[CategoryMatches]:
+def restrict_matches(
+    matches: Sequence[CategoryMatches], inside: np.ndarray, category_id: int | None
+) -> list[CategoryMatches]:
     """The matches whose cell lies where ``inside`` (h, w) is True (and of one category)."""
     out = []
     for m in matches:
@@ -236,6 +246,7 @@ def predict_records(
             dets = detector.solve(matches, cam, cell, image)
         else:
             pixels = _cell_pixels_of(matches, hc, wc, cell, image.shape[:2], source == "oracle", detector)
+            assert solo is not None  # set above whenever roi is not None
             dets = []
             for mask, cid in _rois(sample, roi, detector.bank, boxes):
                 inside = _cell_mask_from_pixels(mask, pixels)
@@ -272,7 +283,7 @@ def evaluate_detector(detector: Any, root: str, split: str | None, limit: int | 
 
 def calibrate_similarity(
     detector: Any,
-    dataset: Sequence[Any],
+    dataset: IndexedSamples,
     thresholds: Sequence[float] = (0.3, 0.4, 0.5, 0.6, 0.7, 0.8),
     metric: str = "10deg0.5d",
     limit: int | None = 50,

@@ -135,7 +135,8 @@ def cell_centers(height: int, width: int, stride: int) -> F64:
     pixels with the full-image K is exact; dividing ``cx`` by ``s`` is not.
 
     Args:
-        height, width: feature map size in cells.
+        height: feature map height in cells.
+        width: feature map width in cells.
         stride: image pixels per cell.
 
     Returns:

@@ -36,7 +36,7 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import cv2
 import numpy as np
@@ -48,6 +48,9 @@ from .errors import InputError, check_range
 from .geometry import align_rotation_y
 from .losses import KAPPA, dice_loss, sample_at_cells, vertex_contrastive_loss
 from .types import SYMMETRIC_CATEGORIES, Camera
+
+if TYPE_CHECKING:  # pragma: no cover
+    from .features import FeatureBackend
 
 __all__ = [
     "TrainConfig",
@@ -130,7 +133,9 @@ class TrainConfig:
         object.__setattr__(self, "data", tuple(str(d) for d in self.data))
         if self.weights is not None:
             if len(self.weights) != len(self.data) or any(not (w >= 0) for w in self.weights) or sum(self.weights) <= 0:
-                raise InputError(f"weights must be {len(self.data)} non-negative numbers with a positive sum, got {self.weights!r}")
+                raise InputError(
+                    f"weights must be {len(self.data)} non-negative numbers with a positive sum, got {self.weights!r}"
+                )
             object.__setattr__(self, "weights", tuple(float(w) for w in self.weights))
         check_range("iterations", self.iterations, 1, None, integer=True)
         check_range("batch_size", self.batch_size, 1, None, integer=True)
@@ -222,7 +227,9 @@ def canonical_rotations(rotations: np.ndarray, categories: Sequence[str]) -> np.
     return out
 
 
-def annotate(sample: Any, bank: Any, input_size: tuple[int, int], stride: int, image: np.ndarray | None = None) -> Annotation:
+def annotate(
+    sample: Any, bank: Any, input_size: tuple[int, int], stride: int, image: np.ndarray | None = None
+) -> Annotation:
     """Annotations of one :class:`~lightproto.data.NOCSSample` for a backend.
 
     Args:
@@ -241,7 +248,9 @@ def annotate(sample: Any, bank: Any, input_size: tuple[int, int], stride: int, i
     h0, w0 = img.shape[:2]
     if (h0, w0) != (H, W):
         img = cv2.resize(img, (W, H), interpolation=cv2.INTER_AREA if H < h0 else cv2.INTER_LINEAR)
-    cam: Camera = sample.camera if (sample.camera.width, sample.camera.height) == (W, H) else sample.camera.resized(W, H)
+    cam: Camera = (
+        sample.camera if (sample.camera.width, sample.camera.height) == (W, H) else sample.camera.resized(W, H)
+    )
     names = [CATEGORIES[int(c)] for c in sample.category_ids]
     keep = [i for i, n in enumerate(names) if n in bank.categories]
     hm, wm = H // stride, W // stride
@@ -300,7 +309,7 @@ class AnnotatedImages(torch.utils.data.Dataset):
                  augment: Any | None, seed: int):
         self.datasets = list(datasets)
         self.bank = bank
-        self.input_size = tuple(input_size)
+        self.input_size: tuple[int, int] = (*input_size,)  # tuple(input_size), keeping its (H, W) type
         self.stride = int(stride)
         self.augment = augment
         self.seed = int(seed)
@@ -321,9 +330,10 @@ def _collate(batch: list[Annotation]) -> list[Annotation]:
     return batch
 
 
-def _param_groups(backend: nn.Module, vertex_features: nn.Parameter, weight_decay: float) -> list[dict[str, Any]]:
+def _param_groups(backend: FeatureBackend, vertex_features: nn.Parameter, weight_decay: float) -> list[dict[str, Any]]:
     """AdamW groups: decay on conv / linear / attention weights and vertex features only (C.4)."""
-    decay, no_decay = [vertex_features], []
+    decay: list[nn.Parameter] = [vertex_features]
+    no_decay: list[nn.Parameter] = []
     for p in backend.trainable_parameters():
         (decay if p.ndim > 1 else no_decay).append(p)
     return [{"params": decay, "weight_decay": weight_decay}, {"params": no_decay, "weight_decay": 0.0}]
@@ -533,7 +543,9 @@ def _initial_model(path: str) -> tuple[Any, Any]:
     return detector.backend, detector.bank
 
 
-def _save_checkpoint(path: Path, backend: Any, vf: nn.Parameter, opt: Any, it: int, wall: float, config: TrainConfig) -> None:
+def _save_checkpoint(
+    path: Path, backend: Any, vf: nn.Parameter, opt: Any, it: int, wall: float, config: TrainConfig
+) -> None:
     payload = {
         "backend": backend.state_dict(),
         "vertex_features": vf.detach().clone(),
@@ -546,7 +558,7 @@ def _save_checkpoint(path: Path, backend: Any, vf: nn.Parameter, opt: Any, it: i
         torch.save(payload, tmp)
 
 
-def _validate(backend: Any, bank: Any, vf: nn.Parameter, config: TrainConfig, it: int, logf: Any) -> dict[str, float]:
+def _validate(backend: Any, bank: Any, vf: nn.Parameter, config: TrainConfig, it: int, logf: Any) -> dict[str, Any]:
     """Quick validation on the first ``val_images`` images (UniDP, scale-agnostic 6-class mean).
 
     A young model's matches are less similar to their vertices than a converged one's, so
@@ -571,7 +583,7 @@ def _validate(backend: Any, bank: Any, vf: nn.Parameter, config: TrainConfig, it
                                            limit=config.val_images, progress=False)
         metrics = {k: table[best][k] for k in ("NIoU25", "NIoU50", "10deg0.5d")}
         by_t2 = {str(t): row["10deg0.5d"] for t, row in table.items()}
-        rec = {"iteration": it, "val": {"t2": best, **metrics, "by_t2": by_t2}}
+        rec: dict[str, Any] = {"iteration": it, "val": {"t2": best, **metrics, "by_t2": by_t2}}
         logf.write(json.dumps(rec) + "\n")
         logf.flush()
         log.info("validation at %d: %s", it, rec["val"])

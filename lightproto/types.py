@@ -104,7 +104,8 @@ class Camera:
         """A camera with square pixels, a centred principal point and a horizontal field of view.
 
         Args:
-            width, height: image size in pixels.
+            width: image width in pixels.
+            height: image height in pixels.
             fov_deg: horizontal field of view in degrees, in (0, 180).
 
         Example:

@@ -109,7 +109,9 @@ def test_set_overrides_detector_options(model_path, tmp_path, capsys, monkeypatc
     assert main([*args, "--set", "similarity_threshold=0.9", "--set", "categories=mug,bowl",
                  "--set", "cross_category_iou=null", "--set", "solver=colmap"]) == 0
     o = loaded[-1].options
-    assert (o.similarity_threshold, o.categories, o.cross_category_iou, o.solver) == (0.9, ("mug", "bowl"), None, "colmap")
+    assert (o.similarity_threshold, o.categories, o.cross_category_iou, o.solver) == (
+        0.9, ("mug", "bowl"), None, "colmap"
+    )
     assert main([*args, "--set", "solver=colmap", "--solver", "usac", "--set", 'categories=["can"]']) == 0
     assert loaded[-1].options.solver == "usac" and loaded[-1].options.categories == ("can",)
     assert main([*args, "--set", "refine=False"]) == 2

@@ -148,7 +148,8 @@ def test_oracle_recovers_ground_truth_9d(tiny_model, cuboid_dataset):
             sym = d.category in ("bottle", "bowl", "can")
             err = (symmetric_rotation_angle_deg if sym else rotation_angle_deg)(d.rotation, R[i])
             assert err < 1.0, (d.category, err)
-            np.testing.assert_allclose(d.translation_normalized, t[i] / scales[i], atol=0.01 * np.linalg.norm(t[i] / scales[i]))
+            np.testing.assert_allclose(d.translation_normalized, t[i] / scales[i],
+                                       atol=0.01 * np.linalg.norm(t[i] / scales[i]))
             if not sym:
                 np.testing.assert_allclose(d.size_normalized, sizes[i], atol=0.02)
             assert 0.0 <= d.score <= 1.0

@@ -45,7 +45,9 @@ def test_contrastive_loss_gradient_reaches_vertex_features_and_empty_is_zero():
     loss = vertex_contrastive_loss(feats, torch.tensor([0, 1, 1]), torch.tensor([0, 2, 3]), vf, valid)
     loss.backward()
     assert vf.grad is not None and vf.grad.abs().sum() > 0
-    empty = vertex_contrastive_loss(feats[:0], torch.tensor([], dtype=torch.long), torch.tensor([], dtype=torch.long), vf, valid)
+    empty = vertex_contrastive_loss(
+        feats[:0], torch.tensor([], dtype=torch.long), torch.tensor([], dtype=torch.long), vf, valid
+    )
     assert float(empty) == 0.0
 
 

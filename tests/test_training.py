@@ -42,7 +42,10 @@ def test_annotate_visible_vertices_project_inside_their_silhouette(scenes):
     a = annotate(ds[0], bank, (128, 160), 4)
     assert a.image.shape == (128, 160, 3) and a.mean_fg.shape == (32, 40)
     assert a.mean_visible.sum() > 20 and a.instance_visible.sum() > 20
-    for cells, vis, fg in ((a.mean_cells, a.mean_visible, a.mean_fg), (a.instance_cells, a.instance_visible, a.instance_fg)):
+    for cells, vis, fg in (
+        (a.mean_cells, a.mean_visible, a.mean_fg),
+        (a.instance_cells, a.instance_visible, a.instance_fg),
+    ):
         xy = np.rint(cells[vis]).astype(int)
         assert (xy[:, 0] >= 0).all() and (xy[:, 0] < 40).all() and (xy[:, 1] >= 0).all() and (xy[:, 1] < 32).all()
         # A visible vertex lies on its object's silhouette (within a cell of it).

@@ -31,7 +31,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="a folder of per-image results_*.pkl (read in sorted file-name order), one such pickle, "
         "or one pickle holding a list of records",
     )
-    which.add_argument("--data", metavar="DIR", help="run a model over this NOCS-format dataset (REAL275, CAMERA25, SynthNOCS)")
+    which.add_argument(
+        "--data", metavar="DIR", help="run a model over this NOCS-format dataset (REAL275, CAMERA25, SynthNOCS)"
+    )
     model = parser.add_argument_group("running a model over --data")
     model.add_argument("--split", default=None, help="subset folder of --data (real_test, val, test, ...)")
     model.add_argument("--model", default="default", help="'default' or a model file (default: default)")
@@ -85,7 +87,9 @@ def _boxes(path: str) -> dict[str, Any]:
 
     boxes = safe_load_pickle(path)
     if not isinstance(boxes, dict):
-        raise InputError(f"--roi {path!r} must hold a dict {{image_path: {{'rois', 'class_ids'}}}}, got {type(boxes).__name__}")
+        raise InputError(
+            f"--roi {path!r} must hold a dict {{image_path: {{'rois', 'class_ids'}}}}, got {type(boxes).__name__}"
+        )
     return boxes
 
 

@@ -38,7 +38,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--init-from", default=None, metavar="MODEL",
                    help="start from a model file's weights and vertex features ('default' or a path): fine-tuning")
     p.add_argument("--stop-at", type=int, default=None, metavar="N",
-                   help="stop after iteration N of the schedule (checkpoint + model written); continue later with --resume")
+                   help="stop after iteration N of the schedule (checkpoint + model written); "
+                   "continue later with --resume")
 
 
 def run(args: argparse.Namespace) -> int:

@@ -69,19 +69,23 @@ class PhotometricAugment:
         if rng.random() < self.p_sharpen:
             k = -np.ones((3, 3), np.float32)
             k[1, 1] = rng.uniform(9.0, 12.0)
-            img = cv2.filter2D(img, -1, k / k.sum())
+            img = cv2.filter2D(img, -1, k / k.sum()).astype(np.float32, copy=False)
         if rng.random() < self.p_motion_blur:
             length = int(rng.integers(1, 16))
             kernel = np.zeros((length, length), np.float32)
             kernel[length // 2, :] = 1.0
             rot = cv2.getRotationMatrix2D(((length - 1) / 2.0, (length - 1) / 2.0), float(rng.uniform(0, 360)), 1.0)
-            kernel = cv2.warpAffine(kernel, rot, (length, length))
+            kernel = cv2.warpAffine(kernel, rot, (length, length)).astype(np.float32, copy=False)
             if kernel.sum() > 0:
-                img = cv2.filter2D(img, -1, kernel / kernel.sum())
+                img = cv2.filter2D(img, -1, kernel / kernel.sum()).astype(np.float32, copy=False)
         if rng.random() < self.p_gaussian_blur:
             ksize = 3 if rng.random() < 0.8 else 5
-            img = cv2.GaussianBlur(img, (ksize, ksize), float(rng.uniform(0.0, 1.0)))
-        sigma = int(rng.integers(self.noise_sigma_max[0])) if rng.random() < 0.8 else int(rng.integers(self.noise_sigma_max[1]))
+            img = cv2.GaussianBlur(img, (ksize, ksize), float(rng.uniform(0.0, 1.0))).astype(np.float32, copy=False)
+        sigma = (
+            int(rng.integers(self.noise_sigma_max[0]))
+            if rng.random() < 0.8
+            else int(rng.integers(self.noise_sigma_max[1]))
+        )
         if sigma > 0:
             img = img + rng.normal(0.0, sigma, img.shape).astype(np.float32)
         if rng.random() < self.p_extra_noise:
