@@ -450,7 +450,6 @@ class Detector:
             timings: optional dict receiving ``pose6d`` and ``refine9d`` seconds.
         """
         from .solvers import ExtractOptions, RefineOptions, get_solver
-        from .solvers.pose import one_blas_thread
 
         o = self.options
         K = camera.K
@@ -460,10 +459,9 @@ class Detector:
         ropts = RefineOptions(threshold=o.refine_threshold_cells * cell_size, seed=o.seed)
         spent = {"pose6d": 0.0, "refine9d": 0.0}
         dets: list[Detection] = []
-        with one_blas_thread():  # once per image, not once per solver call
-            for m in matches:
-                if len(m) >= o.min_points:
-                    dets += self._category_detections(m, camera, cell_size, solver, xopts, ropts, image, spent)
+        for m in matches:
+            if len(m) >= o.min_points:
+                dets += self._category_detections(m, camera, cell_size, solver, xopts, ropts, image, spent)
         dets.sort(key=lambda x: -x.score)
         if o.cross_category_iou is not None and len(dets) > 1:
             boxes = np.stack([_image_box(x, K, camera) for x in dets])

@@ -102,6 +102,7 @@ class CategoryMatches:
         )
 
 
+@torch.no_grad()
 def nearest_vertices(
     features: torch.Tensor,
     vertex_features: torch.Tensor,
@@ -109,6 +110,8 @@ def nearest_vertices(
     chunk_cells: int = 1024,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Best vertex over all categories for each feature row.
+
+    A search, not a loss: it runs without autograd, so no gradient flows to the inputs.
 
     Args:
         features: (P, D) float, unit-normalised rows.

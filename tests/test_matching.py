@@ -106,3 +106,13 @@ def test_category_matches_select_and_instance_correspondences():
     c = m.instance_correspondences()
     np.testing.assert_array_equal(c.points3d, m.points3d_instance[m.instance_valid])
     np.testing.assert_array_equal(c.scores, m.scores_instance[m.instance_valid])
+
+
+def test_nearest_vertices_accepts_inputs_that_require_grad():
+    rng = np.random.default_rng(3)
+    vf, valid, _ = _bank(rng)
+    feats = _unit(torch.from_numpy(rng.normal(size=(10, 16))).float()).requires_grad_(True)
+    s, c, v = nearest_vertices(feats, vf.clone().requires_grad_(True), valid, chunk_cells=4)
+    ref = nearest_vertices(feats.detach(), vf, valid)
+    assert torch.equal(c, ref[1]) and torch.equal(v, ref[2]) and torch.equal(s, ref[0])
+    assert not s.requires_grad

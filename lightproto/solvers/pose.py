@@ -20,14 +20,13 @@ from __future__ import annotations
 import dataclasses
 import logging
 import math
-from collections.abc import Iterator
-from contextlib import contextmanager
-from contextvars import ContextVar
+from contextlib import AbstractContextManager
 from dataclasses import dataclass
 from typing import Any, ClassVar, Protocol, runtime_checkable
 
 import cv2
 import numpy as np
+import threadpoolctl
 from numpy.typing import ArrayLike, NDArray
 from threadpoolctl import threadpool_limits
 
@@ -52,31 +51,22 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 
-_BLAS_LIMITED: ContextVar[bool] = ContextVar("lightproto_blas_limited", default=False)
-
-
-@contextmanager
-def one_blas_thread() -> Iterator[None]:
+def one_blas_thread() -> AbstractContextManager[Any]:
     """A context that runs numpy / scipy linear algebra on one BLAS thread, restoring it after.
 
     The solvers do many small decompositions (SVDs of 2000 x 8 Jacobians, 3 x 3 spreads);
     multi-threaded OpenBLAS makes each of them up to 100x slower on a busy machine
-    (measured here: 47 ms against 0.36 ms for a 2003 x 8 SVD). Nothing global changes.
+    (measured here: 47 ms against 0.36 ms for a 2003 x 8 SVD). The limit applies when the
+    context is created and is undone when it exits.
 
-    Nested use does nothing inside an outer one (the limit already holds): entering
-    scans the loaded libraries (about 1-2 ms), which a caller that runs many solver
-    calls, like :meth:`lightproto.Detector.solve`, then pays once per image instead of
-    once per call.
+    It uses threadpoolctl's own cached list of loaded libraries where threadpoolctl has one
+    (``get_cached_controller``; it re-scans when new modules are imported): a fresh scan
+    per call cost 0.5-2 ms, which the detector paid several times per instance.
     """
-    if _BLAS_LIMITED.get():
-        yield
-        return
-    token = _BLAS_LIMITED.set(True)
-    try:
-        with threadpool_limits(limits=1, user_api="blas"):
-            yield
-    finally:
-        _BLAS_LIMITED.reset(token)
+    cached = getattr(threadpoolctl, "get_cached_controller", None)
+    if cached is None:
+        return threadpool_limits(limits=1, user_api="blas")
+    return cached().limit(limits=1, user_api="blas")
 
 
 _SEED_BOUNDS = Interval(0, 2**31 - 1, integer=True, optional=True)
@@ -109,10 +99,11 @@ class PoseSolver(Protocol):
 class UsacOptions:
     """Options of the OpenCV USAC backend (``cv2.solvePnPRansac`` with ``cv2.UsacParams``).
 
-    Score MAGSAC++ (SOLVER_NOTES §1.1, §4.2). Local optimisation is off by default:
-    the wrapper's LM polish does its job at an eighth of the cost (``lo_iterations``).
+    Score MAGSAC++ (SOLVER_NOTES §1.1, §4.2). USAC's local optimisation is off by
+    default: with the wrapper's LM polish (``lm_rounds``) after it, it changed no result
+    measurably, and without it ``solvePnPRansac`` is about 8x faster (``lo_iterations``).
     ``lo_iterations=10, lo_sample_size=50`` gives ``flags=cv2.USAC_MAGSAC``'s
-    sigma-consensus++.
+    sigma-consensus++; consider it when ``lm_rounds=0``.
     """
 
     threshold: float = 8.0  # px, full image; SOLVER_NOTES §4.2: 4 -> 8 px gave 6D recall 0.746 -> 0.833
@@ -123,7 +114,7 @@ class UsacOptions:
     min_spread: float = 0.05  # least sigma2/sigma1 of the inliers' 3D points and pixels; collinear gate (§4.3.5)
     lm_rounds: int = 2  # cv2.solvePnPRefineLM + re-selection rounds; LM still lowers rotation error 15 % (§1.1)
     sampler: str = "uniform"  # "uniform" | "napsac"; NAPSAC: +3-10 recall points, 1.5-3x more FP (§2.4)
-    lo_iterations: int = 0  # sigma-consensus++ LO iterations; 0 = no LO (the LM polish below refines anyway).
+    lo_iterations: int = 0  # sigma-consensus++ LO iterations; 0 = no LO (the lm_rounds polish refines anyway).
     #   USAC_MAGSAC's 10 x 50-point LO gave the same recall / FP / errors as 5 x 20 on 120 benchmark images
     #   (0.917 / 0.33 vs 0.912 / 0.33), and 5 x 20 the same as none on 100 (9D recall 0.915 both, FP 0.32 vs
     #   0.33, rotation 0.49 vs 0.51 deg; SynthNOCS val NIoU25 13.8 vs 13.5, 10deg0.5d 9.4 vs 9.5), while LO

@@ -316,26 +316,19 @@ def _blas_threads() -> list[int]:
     return [lib["num_threads"] for lib in threadpool_info() if lib["user_api"] == "blas"]
 
 
-def test_one_blas_thread_limits_nests_and_restores(monkeypatch):
-    from lightproto.solvers import pose
+def test_one_blas_thread_limits_nests_and_restores():
+    from lightproto.solvers.pose import one_blas_thread
 
     before = _blas_threads()
-    scans = []
-    real = pose.threadpool_limits
-    monkeypatch.setattr(pose, "threadpool_limits", lambda **kw: scans.append(kw) or real(**kw))
-    with pose.one_blas_thread():
+    with one_blas_thread():
         assert set(_blas_threads()) <= {1}
-        with pose.one_blas_thread():  # nested: the outer limit holds, no second library scan
+        with one_blas_thread():
             assert set(_blas_threads()) <= {1}
-        assert set(_blas_threads()) <= {1}
-        with pytest.raises(ValueError), pose.one_blas_thread():
+        assert set(_blas_threads()) <= {1}  # the inner exit restores the outer limit
+        with pytest.raises(ValueError), one_blas_thread():
             raise ValueError("inner failure")
         assert set(_blas_threads()) <= {1}
-    assert len(scans) == 1
     assert _blas_threads() == before
-    with pytest.raises(ValueError), pose.one_blas_thread():
+    with pytest.raises(ValueError), one_blas_thread():
         raise ValueError("outer failure")
     assert _blas_threads() == before
-    with pose.one_blas_thread():  # the outer context was left: a new one limits again
-        assert set(_blas_threads()) <= {1}
-    assert len(scans) == 3
