@@ -5,7 +5,9 @@
 For each instance count 1..8 it renders SynthNOCS test scenes with exactly that many
 objects (seeded, so every run times the same images), runs the detector once to warm up,
 then times every image and prints the median and p90 of the total and of each stage
-(features, matching, 6D, 9D) in milliseconds, plus the number of detections.
+(features, matching, 6D, 9D) in milliseconds, plus the number of detections. The last line
+fits total = fixed + slope x detections by least squares over all images: the slope is what
+each detection found adds, the measure of how flat the time is in the number of instances.
 """
 
 from __future__ import annotations
@@ -47,7 +49,7 @@ def main() -> None:
     header = f"{'inst':>4} {'n':>3} {'median':>8} {'p90':>8} " + " ".join(f"{s:>9}" for s in STAGES) + f" {'dets':>5}"
     print("\nms per image (median over images; stages are medians too)")
     print(header)
-    all_totals = []
+    all_totals, all_dets = [], []
     for k, imgs in scenes.items():
         totals, stages, ndet = [], {s: [] for s in STAGES}, []
         for sc in imgs:
@@ -59,11 +61,14 @@ def main() -> None:
                 stages[s].append(t.get(s, 0.0))
             ndet.append(len(dets))
         all_totals += totals
+        all_dets += ndet
         ms = lambda x, q=50: 1000 * float(np.percentile(x, q))  # noqa: E731
         print(f"{k:>4} {len(imgs):>3} {ms(totals):>8.0f} {ms(totals, 90):>8.0f} "
               + " ".join(f"{ms(stages[s]):>9.0f}" for s in STAGES) + f" {np.mean(ndet):>5.1f}")
     print(f"\nall: median {1000 * np.median(all_totals):.0f} ms, p90 {1000 * np.percentile(all_totals, 90):.0f} ms "
           f"over {len(all_totals)} images")
+    slope, fixed = np.polyfit(np.asarray(all_dets, float), 1000 * np.asarray(all_totals), 1)
+    print(f"least-squares fit: {fixed:.0f} ms + {slope:.1f} ms per detection")
 
 
 if __name__ == "__main__":
