@@ -43,7 +43,7 @@ import cv2
 import numpy as np
 
 from .errors import InputError, ModelError, as_image, as_K, check_range, describe
-from .geometry import box_corners, cell_centers, project_points, transform_points
+from .geometry import apply_intrinsics, box_corners, cell_centers, project_points, transform_points
 from .matching import CategoryMatches, MatchOptions, match_features
 from .types import F64, Camera, Detection
 
@@ -548,7 +548,7 @@ def _image_box(det: Detection, K: F64, camera: Camera) -> F64:
     front = corners[corners[:, 2] > 1e-6]
     if len(front) == 0:
         return np.zeros(4)
-    uv = front[:, :2] / front[:, 2:3] * np.diag(K)[:2] + K[:2, 2]
+    uv = apply_intrinsics(front, K)
     lo, hi = uv.min(axis=0), uv.max(axis=0)
     if camera.width is not None and camera.height is not None:
         top = np.array([camera.width - 0.5, camera.height - 0.5])
