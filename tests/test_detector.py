@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import threading
 import warnings
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -20,6 +21,9 @@ from lightproto.metrics import evaluate
 from lightproto.modelfile import save_model_file
 from lightproto.prototypes import PrototypeBank
 from lightproto.training import TrainConfig, build_model_file
+
+EXAMPLE_IMAGE = Path(__file__).resolve().parents[1] / "examples/data/synthnocs/demo/00000/0003_color.png"
+EXAMPLE_CAMERA = Camera(591.0125, 590.16775, 322.525, 244.11084)
 
 
 @pytest.fixture(scope="module")
@@ -113,25 +117,58 @@ def test_missing_or_corrupt_image_file(tiny_model, tmp_path):
         det(str(broken), CAM)
 
 
-def test_blank_image_gives_empty_list_and_threads_agree(tiny_model):
+def test_blank_image_gives_empty_list(tiny_model):
     det = Detector.load(tiny_model)
     blank = np.full((240, 320, 3), 127, np.uint8)
     assert det(blank, CAM.resized(320, 240)) == []
-    noise = np.random.default_rng(0).integers(0, 255, (240, 320, 3), dtype=np.uint8)
-    ref = det(noise, np.array(CAM.resized(320, 240).K))
-    out: list = []
-    threads = [threading.Thread(target=lambda: out.append(det(noise, CAM.resized(320, 240)))) for _ in range(2)]
-    [th.start() for th in threads]
-    [th.join() for th in threads]
-    assert all(len(o) == len(ref) for o in out)
     assert [len(x) for x in det.detect_many([blank, blank], CAM.resized(320, 240))] == [0, 0]
 
 
-def test_camera_guess_warns(tiny_model):
-    with warnings.catch_warnings(record=True):
+def test_threads_on_one_detector_agree_with_sequential_calls():
+    # The shipped model on the shipped example image gives several detections, so the threads are
+    # compared on real content, not on two empty lists.
+    from lightproto.imageio import read_image
+
+    det = Detector.load("default")
+    image = read_image(EXAMPLE_IMAGE)
+    ref = det(image, EXAMPLE_CAMERA)
+    assert len(ref) >= 2
+    out: list = []
+    errors: list = []
+
+    def run() -> None:
+        try:
+            out.append(det(image, EXAMPLE_CAMERA))
+        except Exception as e:  # recorded: a raising thread must fail the test, not vanish
+            errors.append(e)
+
+    threads = [threading.Thread(target=run) for _ in range(3)]
+    [th.start() for th in threads]
+    [th.join() for th in threads]
+    assert errors == [] and len(out) == 3
+    for o in out:  # the sequential call's detections (tolerances: BLAS sums may round differently)
+        assert [d.category for d in o] == [d.category for d in ref]
+        for a, b in zip(o, ref, strict=True):
+            np.testing.assert_allclose(a.translation, b.translation, rtol=1e-5, atol=1e-8)
+            np.testing.assert_allclose(a.rotation, b.rotation, atol=1e-5)
+            assert abs(a.num_inliers - b.num_inliers) <= 1
+
+
+def test_camera_guess_warns_once_per_process(tiny_model, monkeypatch):
+    import lightproto.detector as detector_module
+
+    monkeypatch.setattr(detector_module, "_warned_guess", threading.Event())  # as in a fresh process
+    with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         cam = resolve_camera(None, 640, 480)
-    assert cam.width == 640 and cam.fx > 0
+        again = resolve_camera(None, 640, 480)
+    messages = [str(w.message) for w in caught]
+    assert len(messages) == 1 and "no camera given" in messages[0] and "field of view" in messages[0]
+    assert cam.width == 640 and cam.height == 480 and cam.fx > 0 and again.fx == cam.fx
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        resolve_camera(Camera.from_fov(640, 480, 60.0), 640, 480)
+    assert caught == []  # a given camera never warns
 
 
 def test_oracle_recovers_ground_truth_9d(tiny_model, cuboid_dataset):

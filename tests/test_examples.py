@@ -9,6 +9,9 @@ from pathlib import Path
 
 import pytest
 
+# Each runs a subprocess with the shipped model (seconds each): `pytest -m "not slow"` skips them.
+pytestmark = pytest.mark.slow
+
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLES = ROOT / "examples"
 
@@ -45,14 +48,27 @@ def test_evaluate_real275_example_oracle(tmp_path, flag):
 
 
 def test_default_detect_on_shipped_example_image():
+    # The README picture: the default model finds the bottle and the large can of 0003 (among others),
+    # each at its ground-truth object's place in the image.
     import numpy as np
 
-    from lightproto import Camera, detect
-    from lightproto.imageio import read_image
+    from lightproto import detect
+    from lightproto.data import NOCSDataset
 
-    img = read_image(EXAMPLES / "data" / "synthnocs" / "demo" / "00000" / "0003_color.png")
-    dets = detect(img, Camera(591.0125, 590.16775, 322.525, 244.11084))
-    assert isinstance(dets, list)
+    ds = NOCSDataset(EXAMPLES / "data" / "synthnocs", split="demo")
+    sample = next(s for s in ds if s.path.endswith("0003"))
+    dets = detect(sample.image, sample.camera)
+    assert [d.score for d in dets] == sorted((d.score for d in dets), reverse=True)
     for d in dets:
         assert 0.0 <= d.score <= 1.0 and np.isfinite(d.translation).all() and d.size.shape == (3,)
-    assert [d.score for d in dets] == sorted((d.score for d in dets), reverse=True)
+    K = sample.camera.K
+
+    def centre_px(t):
+        return (K @ t)[:2] / t[2]
+
+    for category in ("bottle", "can"):
+        truth = [centre_px(t) for c, t in zip(sample.categories, sample.translations, strict=True) if c == category]
+        found = [d for d in dets if d.category == category]
+        assert found, f"no {category} in {[d.category for d in dets]}"
+        best = min(float(np.linalg.norm(centre_px(d.translation) - g)) for d in found for g in truth)
+        assert best < 20.0, (category, best)  # px, in a 640x480 image

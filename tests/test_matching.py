@@ -113,6 +113,10 @@ def test_nearest_vertices_accepts_inputs_that_require_grad():
     vf, valid, _ = _bank(rng)
     feats = _unit(torch.from_numpy(rng.normal(size=(10, 16))).float()).requires_grad_(True)
     s, c, v = nearest_vertices(feats, vf.clone().requires_grad_(True), valid, chunk_cells=4)
-    ref = nearest_vertices(feats.detach(), vf, valid)
+    # The same chunking on both sides: the same matrix products in one process give the same bits on any
+    # CPU (a different chunk size may take another BLAS kernel path, whose sums round differently).
+    ref = nearest_vertices(feats.detach(), vf, valid, chunk_cells=4)
     assert torch.equal(c, ref[1]) and torch.equal(v, ref[2]) and torch.equal(s, ref[0])
+    default_chunks = nearest_vertices(feats.detach(), vf, valid)
+    torch.testing.assert_close(s, default_chunks[0], rtol=0, atol=1e-6)
     assert not s.requires_grad

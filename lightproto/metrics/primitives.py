@@ -113,7 +113,7 @@ def rt_scale(RT: ArrayLike) -> float | F64:
 
     Example:
         >>> RT = np.diag([0.5, 0.5, 0.5, 1.0])
-        >>> rt_scale(RT)
+        >>> round(rt_scale(RT), 12)  # cbrt(det) rounds differently by LAPACK kernel
         0.5
     """
     a, single = _as_rts(RT, "RT")

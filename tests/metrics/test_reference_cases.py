@@ -33,12 +33,9 @@ def test_case_files_are_complete():
     assert load("lapose")["format"] == "lapose-metric-reference-v1"
 
 
-@pytest.mark.parametrize("protocol,name", CASES)
-def test_case_ap_arrays(reports, protocol, name):
-    rep = reports[(protocol, name)]
-    case = get_case(protocol, name)
+def _check_ap_arrays(rep, exp_set: dict, name: str) -> None:
     for fam in FAMILIES:
-        exp, got = case["expected"][fam], rep.family(fam)
+        exp, got = exp_set[fam], rep.family(fam)
         assert list(got.iou_thresholds) == exp["iou_thresholds"]
         assert list(got.degree_thresholds) == exp["degree_thresholds"]
         assert list(got.shift_thresholds) == exp["shift_thresholds"]
@@ -49,14 +46,11 @@ def test_case_ap_arrays(reports, protocol, name):
         assert_close_nan(got.pose_ap_mean, exp["pose_ap"]["mean"], what=f"{name} {fam} pose_ap mean")
 
 
-@pytest.mark.parametrize("protocol,name", CASES)
-def test_case_named_percentages(reports, protocol, name):
-    rep = reports[(protocol, name)]
-    case = get_case(protocol, name)
+def _check_named_percentages(rep, exp_set: dict, name: str) -> None:
     d = rep.to_dict()
     assert list(d) == ["scale_agnostic", "absolute"]
     for fam in FAMILIES:
-        exp = case["expected"][fam]
+        exp = exp_set[fam]
         # exactly the metric names of the reference, in its order
         assert list(d[fam]["mean"]) == list(exp["mean_percent"])
         assert list(d[fam]["per_class"]) == list(exp["per_class_percent"])
@@ -66,6 +60,47 @@ def test_case_named_percentages(reports, protocol, name):
             assert list(d[fam]["per_class"][cat]) == list(values)
             for metric, value in values.items():
                 assert_close_nan(d[fam]["per_class"][cat][metric], value, what=f"{name} {fam} {cat} {metric}")
+
+
+def _check_expected(check, rep, case: dict) -> None:
+    """Assert ``case["expected"]``; a knife-edge case may match ``expected_alt`` instead, else it skips.
+
+    Knife-edge cases (exact copies) put ``arccos`` on one ulp of LAPACK's ``det``, so the official
+    evaluators' own numbers depend on the CPU and BLAS kernel: the case file stores the set of the CPU
+    that made it and the set of an AMD Zen3 with OpenBLAS's Haswell kernel. Each set is asserted exactly
+    (to 1e-6); a third CPU may round a third way, and then the case says nothing and is skipped with the
+    case file's reason. The quirk itself is pinned CPU-independently by
+    ``test_nan_rotation_quirk_on_a_constructed_anisotropic_case``.
+    """
+    try:
+        check(rep, case["expected"], case["name"])
+        return
+    except AssertionError as first:
+        if "expected_alt" not in case:
+            raise
+        try:
+            check(rep, case["expected_alt"], case["name"] + " (expected_alt)")
+        except AssertionError as second:
+            pytest.skip(f"{case['knife_edge_note']} Neither set matches here: {first}; {second}")
+
+
+@pytest.mark.parametrize("protocol,name", CASES)
+def test_case_ap_arrays(reports, protocol, name):
+    _check_expected(_check_ap_arrays, reports[(protocol, name)], get_case(protocol, name))
+
+
+@pytest.mark.parametrize("protocol,name", CASES)
+def test_case_named_percentages(reports, protocol, name):
+    _check_expected(_check_named_percentages, reports[(protocol, name)], get_case(protocol, name))
+
+
+def test_knife_edge_cases_are_the_exact_copy_ones():
+    # only the two exact-copy cases carry an alternative set, with its reason, in both protocols
+    for protocol in PROTOCOLS:
+        alt = [c["name"] for c in load(protocol)["cases"] if "expected_alt" in c]
+        assert sorted(alt) == ["edge_nan_fallback", "sanity_exact_copy"]
+        for n in alt:
+            assert "knife edge" in get_case(protocol, n)["knife_edge_note"]
 
 
 def _symmetries(pair: dict) -> tuple[bool, str]:
@@ -109,10 +144,68 @@ def test_order_matters_for_unidp_not_for_lapose(reports):
 
 
 def test_exact_copies_nan_quirk_decides_the_numbers(reports):
-    # Q6: bit-exact copies give NaN rotation errors for some pairs: UniDP fails them (50.1 / 55.3),
-    # LaPose passes them (L1: 100).
+    # Q6 on the stored exact-copy case: IoU is 100 on every CPU; the pose numbers are the official
+    # evaluator's on this CPU, i.e. one of the two stored sets (50.1 / 55.3 where the cases were made,
+    # 55.7 on an AMD Zen3 with OpenBLAS Haswell), or the test skips (see _check_expected).
     u = reports[("unidp", "sanity_exact_copy")]
-    assert round(u.absolute.mean_percent["5deg5cm"], 1) == 50.1
-    assert round(u.scale_agnostic.mean_percent["5deg0.2d"], 1) == 55.3
     assert u.absolute.mean_percent["IoU75"] == 100.0
-    assert reports[("lapose", "sanity_exact_copy")].absolute.mean_percent["5deg5cm"] == 100.0
+    case = get_case("unidp", "sanity_exact_copy")
+    sets = [case["expected"], case["expected_alt"]]
+    got = round(u.absolute.mean_percent["5deg5cm"], 1)
+    known = [round(e["absolute"]["mean_percent"]["5deg5cm"], 1) for e in sets]
+    assert known[0] == 50.1 and known[0] != known[1]
+    if got not in known:
+        pytest.skip(f"{case['knife_edge_note']} Here 5deg5cm = {got}, stored {known}")
+    assert got < 100.0  # NaN fails in UniDP ...
+    assert reports[("lapose", "sanity_exact_copy")].absolute.mean_percent["5deg5cm"] == 100.0  # ... passes in LaPose
+
+
+def _one_camera_record(pred_RT: np.ndarray, gt_RT: np.ndarray) -> list[dict[str, np.ndarray]]:
+    size = np.array([[0.6, 0.5, 0.6]])
+    return [
+        {
+            "gt_class_ids": np.array([3]),  # camera: no symmetry, so the full trace formula applies
+            "gt_RTs": gt_RT[None],
+            "gt_scales": size,
+            "gt_handle_visibility": np.array([1]),
+            "pred_class_ids": np.array([3]),
+            "pred_RTs": pred_RT[None],
+            "pred_scales": size,
+            "pred_scores": np.array([0.9]),
+        }
+    ]
+
+
+def test_nan_rotation_quirk_on_a_constructed_anisotropic_case():
+    # Q6 / L1 without a knife edge: a prediction RT = [D s R | t] with an anisotropic D. The evaluators
+    # normalise by cbrt(det), so the cosine is (tr(D) / cbrt(det D) - 1) / 2 = (3 / cbrt(0.96) - 1) / 2
+    # = 1.0207 > 1 by construction, far from rounding on any CPU: arccos gives NaN. UniDP fails NaN at
+    # every threshold (even 360 deg), LaPose passes it at every one; the box IoU is unaffected.
+    s, t = 0.3, [0.05, 0.02, 1.0]
+    gt = np.eye(4)
+    gt[:3, :3] *= s
+    gt[:3, 3] = t
+    pred = gt.copy()
+    pred[:3, :3] = np.diag([1.2, 1.0, 0.8]) @ gt[:3, :3]
+    assert (3.0 / np.cbrt(0.96) - 1) / 2 > 1.02
+    assert np.isnan(rotation_error_deg(pred, gt))
+    assert rotation_error_deg(pred, gt, clip=True) == 0.0
+    uni = evaluate(_one_camera_record(pred, gt), "unidp").to_dict()
+    lap = evaluate(_one_camera_record(pred, gt), "lapose").to_dict()
+    for d in (uni, lap):
+        assert d["absolute"]["per_class"]["camera"]["IoU50"] == 100.0
+        assert d["scale_agnostic"]["per_class"]["camera"]["NIoU50"] == 100.0
+    for metric in ("5deg5cm", "10deg10cm", "5cm", "10deg"):
+        assert uni["absolute"]["per_class"]["camera"][metric] == 0.0
+        assert lap["absolute"]["per_class"]["camera"][metric] == 100.0
+    for metric in ("5deg0.2d", "10deg0.5d", "0.5d"):
+        assert uni["scale_agnostic"]["per_class"]["camera"][metric] == 0.0
+        assert lap["scale_agnostic"]["per_class"]["camera"][metric] == 100.0
+    # the control: a rotation 0.5 deg off (no NaN) passes 5deg5cm in both
+    a = np.radians(0.5)
+    ry = np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
+    near = gt.copy()
+    near[:3, :3] = ry @ gt[:3, :3]
+    for protocol in PROTOCOLS:
+        d = evaluate(_one_camera_record(near, gt), protocol).to_dict()
+        assert d["absolute"]["per_class"]["camera"]["5deg5cm"] == 100.0
