@@ -1,0 +1,171 @@
+"""lightproto on real photos that ship inside packages: the targets of the real-photo issue.
+
+    python benchmarks/real_photos.py [--model default] [--fov 60] [--set KEY=VALUE ...] [--out DIR]
+
+The photos are evaluation images only (never used to train or calibrate anything):
+
+* scikit-image's ``coffee`` (an espresso cup with a handle: a ``mug``) and ``camera`` (a video
+  camera on a tripod: a ``camera``; grey, converted to RGB);
+* photos without any of the six categories: scikit-image's ``astronaut``, ``chelsea`` and
+  ``rocket``, scikit-learn's ``china.jpg`` and ``flower.jpg``, and OpenCV's samples ``stuff.jpg``
+  and ``fruits.jpg`` (Debian's ``opencv-doc`` package, ``--opencv-samples``).
+
+Needs ``pip install scikit-image`` and ``apt-get install opencv-doc``; a missing source is
+reported and left out. Each photo gets the camera of a ``--fov`` degree horizontal field of
+view, and the detector its default options unless ``--set`` overrides one. The targets:
+
+* the mug found as ``mug``, with the 2D bounds of its projected 3D box overlapping the cup's
+  hand-annotated 2D box by IoU >= 0.5;
+* the camera found as ``camera`` on the camera: the projected box overlapping its annotated 2D
+  box by IoU >= 0.25 (a ``camera`` label elsewhere in the photo is a miss; the camera is small,
+  72 x 55 pixels, so a looser IoU than the mug's);
+* at most one detection in all on the photos without the six categories.
+
+``--out DIR`` writes one overlay per photo (``viz.draw_detections``) for a gallery.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from lightproto import Camera
+from lightproto.detector import Detector, _image_box, box_iou
+
+# Hand-annotated 2D boxes [x0, y0, x1, y1] in pixels of the photos as the packages ship them:
+# the cup without its saucer (handle included), and the video camera without the tripod.
+COFFEE_CUP_BOX = (172.0, 18.0, 412.0, 305.0)
+CAMERA_BOX = (255.0, 137.0, 327.0, 192.0)
+OPENCV_SAMPLES = "/usr/share/doc/opencv-doc/examples/data"
+
+
+@dataclass(frozen=True)
+class Photo:
+    """One evaluation photo: its name, the category it shows (None: none of ours) and a box."""
+
+    name: str
+    load: Callable[[], np.ndarray]
+    category: str | None = None
+    box: tuple[float, float, float, float] | None = None
+
+
+def _skimage(name: str) -> Callable[[], np.ndarray]:
+    def load() -> np.ndarray:
+        from skimage import data
+
+        img = getattr(data, name)()
+        return np.ascontiguousarray(np.dstack([img] * 3) if img.ndim == 2 else img[..., :3])
+
+    return load
+
+
+def _sklearn(name: str) -> Callable[[], np.ndarray]:
+    def load() -> np.ndarray:
+        from sklearn.datasets import load_sample_image
+
+        return np.ascontiguousarray(load_sample_image(name))
+
+    return load
+
+
+def _file(path: Path) -> Callable[[], np.ndarray]:
+    def load() -> np.ndarray:
+        from lightproto.imageio import read_image
+
+        return read_image(path)
+
+    return load
+
+
+def photos(opencv_samples: Path) -> list[Photo]:
+    """The evaluation photos, positives first."""
+    return [
+        Photo("skimage coffee", _skimage("coffee"), "mug", COFFEE_CUP_BOX),
+        Photo("skimage camera", _skimage("camera"), "camera", CAMERA_BOX),
+        Photo("skimage astronaut", _skimage("astronaut")),
+        Photo("skimage chelsea", _skimage("chelsea")),
+        Photo("skimage rocket", _skimage("rocket")),
+        Photo("sklearn china.jpg", _sklearn("china.jpg")),
+        Photo("sklearn flower.jpg", _sklearn("flower.jpg")),
+        Photo("opencv stuff.jpg", _file(opencv_samples / "stuff.jpg")),
+        Photo("opencv fruits.jpg", _file(opencv_samples / "fruits.jpg")),
+    ]
+
+
+def _parse_set(pairs: list[str]) -> dict[str, object]:
+    out: dict[str, object] = {}
+    for pair in pairs:
+        key, _, value = pair.partition("=")
+        out[key] = json.loads(value)
+    return out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--model", default="default")
+    parser.add_argument("--fov", type=float, default=60.0, help="horizontal field of view, degrees")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="a detector option (JSON)")
+    parser.add_argument("--opencv-samples", type=Path, default=Path(OPENCV_SAMPLES))
+    parser.add_argument("--out", type=Path, default=None, help="write overlays here")
+    args = parser.parse_args()
+
+    det = Detector.load(args.model, **_parse_set(args.set))
+    print(f"lightproto on real photos: model {args.model} (backend {det.backend.name}), fov {args.fov:g} deg, "
+          f"options {dict(_parse_set(args.set)) or 'default'}")
+    print(f"\n{'photo':<20} {'shows':<7} {'detections (category score [IoU with its box])':<60}")
+    negatives, negative_photos, positives = 0, 0, {}
+    missing = []
+    for photo in photos(args.opencv_samples):
+        try:
+            image = photo.load()
+        except (ImportError, OSError, ValueError) as e:
+            missing.append(f"{photo.name} ({type(e).__name__}: {e})")
+            continue
+        h, w = image.shape[:2]
+        cam = Camera.from_fov(w, h, args.fov)
+        dets = det(image, cam)
+        cells = []
+        best_iou = 0.0
+        for d in dets:
+            text = f"{d.category} {d.score:.2f}"
+            if photo.box is not None:
+                iou = float(box_iou(_image_box(d, cam.K, cam)[None], np.array([photo.box]))[0, 0])
+                text += f" [{iou:.2f}]"
+                if d.category == photo.category:
+                    best_iou = max(best_iou, iou)
+            cells.append(text)
+        print(f"{photo.name:<20} {photo.category or '-':<7} {', '.join(cells) or '(none)'}")
+        if photo.category is None:
+            negatives += len(dets)
+            negative_photos += 1
+        else:
+            positives[photo.category] = (any(d.category == photo.category for d in dets), best_iou)
+        if args.out is not None:
+            from lightproto.imageio import write_image
+            from lightproto.viz import draw_detections
+
+            args.out.mkdir(parents=True, exist_ok=True)
+            write_image(args.out / (photo.name.split()[-1].split(".")[0] + "_overlay.png"),
+                        draw_detections(image, dets, cam))
+    print("\ntargets")
+    if "mug" in positives:
+        found, iou = positives["mug"]
+        ok = found and iou >= 0.5
+        print(f"  mug found as mug, IoU >= 0.5:        {'yes' if ok else 'no'} (found {found}, best IoU {iou:.2f})")
+    if "camera" in positives:
+        found, iou = positives["camera"]
+        ok = found and iou >= 0.25
+        print(f"  camera found as camera, IoU >= 0.25: {'yes' if ok else 'no'} (found {found}, best IoU {iou:.2f})")
+    print(f"  detections on {negative_photos} photos without the six categories: {negatives} "
+          f"(target <= 1): {'yes' if negatives <= 1 else 'no'}")
+    for m in missing:
+        print(f"  left out: {m}")
+
+
+if __name__ == "__main__":
+    main()
