@@ -5,6 +5,14 @@ Examples::
     lightproto synth OUT --split train --images 10000 --seed 0 --workers 2
     lightproto synth OUT --split test --images 500 --seed 0 --size 320x240
     lightproto synth OUT --preview contact.png            # first 8 images of the split
+    lightproto synth OUT --split train --photos /usr/share/wallpapers /usr/share/backgrounds
+    lightproto synth OUT --split neg --images 2000 --negatives /usr/share/wallpapers /usr/share/backgrounds
+
+``--photos`` adds domain randomisation with real photos (backdrops, room surfaces, object
+and distractor textures; the ``--photo-*`` probabilities); ``--negatives`` writes object-free
+samples (photo crops, all background, no labels) to mix into training, e.g.
+``lightproto train --data OUT::train OUT::neg --weights 0.8 0.2``. Photo sources and their
+licences: ``docs/photo_sources.md``.
 
 Interrupted runs resume: complete images (their ``_label.pkl`` exists) are skipped, and a
 half-written image never looks complete. Resuming with another seed or other options is
@@ -39,6 +47,16 @@ def _range(text: str) -> tuple[int, int]:
         return lo, hi
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected N or MIN-MAX such as 1-8, got {text!r}") from None
+
+
+def _probability(text: str) -> float:
+    try:
+        p = float(text)
+    except ValueError:
+        p = float("nan")
+    if not 0.0 <= p <= 1.0:
+        raise argparse.ArgumentTypeError(f"expected a probability in [0, 1], got {text!r}")
+    return p
 
 
 def _camera(text: str) -> tuple[float, float, float, float]:
@@ -88,6 +106,49 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="write a contact sheet (image + boxes | mask | NOCS) of the first --images images "
         "of the split instead of writing the dataset; OUT is not needed",
     )
+    parser.add_argument(
+        "--photos",
+        nargs="+",
+        metavar="DIR",
+        default=None,
+        help="folders of real photos for domain randomisation (backdrops and textures; docs/photo_sources.md)",
+    )
+    parser.add_argument(
+        "--photo-background",
+        type=_probability,
+        default=0.3,
+        metavar="P",
+        help="with --photos: probability of a photo as the whole background (default 0.3)",
+    )
+    parser.add_argument(
+        "--photo-surfaces",
+        type=_probability,
+        default=0.5,
+        metavar="P",
+        help="with --photos: probability of a photo texture per room surface (default 0.5)",
+    )
+    parser.add_argument(
+        "--photo-objects",
+        type=_probability,
+        default=0.25,
+        metavar="P",
+        help="with --photos: probability of a photo texture per part of a target object (default 0.25)",
+    )
+    parser.add_argument(
+        "--photo-distractors",
+        type=_probability,
+        default=0.5,
+        metavar="P",
+        help="with --photos: probability of a photo texture per part of a distractor (default 0.5)",
+    )
+    parser.add_argument(
+        "--negatives",
+        nargs="+",
+        metavar="DIR",
+        default=None,
+        help="write object-free samples instead of scenes: crops of the photos in these folders "
+        "(which must show none of the six categories), all background, no labels",
+    )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -117,6 +178,12 @@ def _config(args: argparse.Namespace) -> Any:
         sensor_effects=not args.no_sensor_effects,
         shadows=not args.no_shadows,
         mug_frame=args.mug_frame,
+        photo_dirs=tuple(args.negatives or args.photos or ()),
+        photo_background_prob=args.photo_background,
+        photo_surface_prob=args.photo_surfaces,
+        photo_object_prob=args.photo_objects,
+        photo_distractor_prob=args.photo_distractors,
+        negatives=bool(args.negatives),
     )
 
 
@@ -124,6 +191,8 @@ def run(args: argparse.Namespace) -> int:
     """Write the dataset (or the contact sheet); returns 0."""
     from ..data.synth import generate, preview
 
+    if args.photos and args.negatives:
+        raise InputError("--photos and --negatives must not be combined: --negatives writes object-free photo samples")
     cfg = _config(args)
     if args.preview:
         n = 8 if args.images is None else args.images

@@ -57,6 +57,8 @@ class Material:
         metallic: in [0, 1]; 1 reflects the environment tinted by the albedo and has
             little diffuse light (cans, silver laptops).
         emission: in [0, 1], light emitted in the albedo's colour (screens).
+        wrap_v: repeat the texture along ``v`` too (seamless photo tiles on the room's
+            planes); False clamps ``v`` as the procedural textures expect.
     """
 
     texture: F32
@@ -64,6 +66,7 @@ class Material:
     shininess: float = 32.0
     metallic: float = 0.0
     emission: float = 0.0
+    wrap_v: bool = False
 
     def __post_init__(self) -> None:
         t = self.texture
@@ -444,13 +447,15 @@ def object_texture(rng: np.random.Generator, base: NDArray[np.float32] | None = 
     return label(c1, rng)
 
 
-def sample_texture(texture: F32, u: NDArray[np.floating], v: NDArray[np.floating]) -> F32:
-    """Bilinear lookup of a texture at ``uv``; u wraps around, v is clamped.
+def sample_texture(texture: F32, u: NDArray[np.floating], v: NDArray[np.floating], wrap_v: bool = False) -> F32:
+    """Bilinear lookup of a texture at ``uv``; u wraps around, v is clamped (or wraps with ``wrap_v``).
 
     Args:
         texture: (h, w, 3) float32.
         u: (P,) texture coordinate along the width; wraps around (period 1).
-        v: (P,) texture coordinate along the height, in [0, 1] (row 0 at v = 0); clamped.
+        v: (P,) texture coordinate along the height, in [0, 1] (row 0 at v = 0); clamped,
+            or wrapped around (period 1) with ``wrap_v``.
+        wrap_v: wrap ``v`` instead of clamping it.
 
     Returns:
         (P, 3) float32 values.
@@ -469,7 +474,10 @@ def sample_texture(texture: F32, u: NDArray[np.floating], v: NDArray[np.floating
     mx = np.zeros(rows * cols, np.float32)
     my = np.zeros(rows * cols, np.float32)
     mx[:n] = (np.asarray(u) % 1.0) * w - 0.5
-    my[:n] = np.clip(np.asarray(v) * h - 0.5, 0.0, h - 1.0)
+    if wrap_v:
+        my[:n] = (np.asarray(v) % 1.0) * h - 0.5
+    else:
+        my[:n] = np.clip(np.asarray(v) * h - 0.5, 0.0, h - 1.0)
     out = cv2.remap(
         texture, mx.reshape(rows, cols), my.reshape(rows, cols), cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP
     )

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass, fields
 from typing import Any
 
@@ -15,6 +16,8 @@ REAL275_INTRINSICS = Camera(fx=591.0125, fy=590.16775, cx=322.525, cy=244.11084,
 
 #: Fixed stream keys of the standard splits; any other split name is keyed by its CRC-32.
 SPLIT_KEYS: dict[str, int] = {"train": 1, "val": 2, "test": 3}
+
+_PHOTO_PROBS = ("photo_background_prob", "photo_surface_prob", "photo_object_prob", "photo_distractor_prob")
 
 
 @dataclass(frozen=True)
@@ -49,6 +52,21 @@ class SynthConfig:
         mug_frame: "box" centres mugs on their tight box like every other object;
             "axis" puts the origin on the body axis with a box symmetric about it
             (object-deformnet's REAL275 / CAMERA25 mug labels, shared/PAPER_NOTES.md E.4).
+        photo_dirs: folders of real photos (:class:`~lightproto.data.synth.photos.PhotoLibrary`)
+            for domain randomisation; empty = procedural textures only, and the output is
+            exactly that of a generator without photo options. The photo draws come from
+            their own random stream, so layouts, poses, masks and depth are the same with
+            and without photos: only the pixels' colours change.
+        photo_background_prob: probability that a photo replaces the whole background
+            (room, table and their shadows; objects then stand in front of the photo).
+        photo_surface_prob: probability that each room surface (table top, floor, each
+            wall) gets a photo texture instead of its procedural one.
+        photo_object_prob: probability that each part of a target object gets a photo texture.
+        photo_distractor_prob: the same for distractors and floor clutter.
+        negatives: render object-free samples instead of scenes: a random crop of a photo
+            of ``photo_dirs`` at the image size, with the sensor effects, an all-background
+            instance map and no labels (training data for the foreground heads; the photos
+            must show none of the six categories). Needs ``photo_dirs``.
     """
 
     width: int = 640
@@ -67,6 +85,12 @@ class SynthConfig:
     min_visible_pixels: int = 32
     handle_min_fraction: float = 0.02
     mug_frame: str = "box"
+    photo_dirs: tuple[str, ...] = ()
+    photo_background_prob: float = 0.3
+    photo_surface_prob: float = 0.5
+    photo_object_prob: float = 0.25
+    photo_distractor_prob: float = 0.5
+    negatives: bool = False
 
     def __post_init__(self) -> None:
         check_range("width", self.width, 8, 8192, integer=True)
@@ -108,6 +132,19 @@ class SynthConfig:
         check_range("handle_min_fraction", self.handle_min_fraction, 0.0, 1.0)
         if self.mug_frame not in ("box", "axis"):
             raise InputError(f"mug_frame must be 'box' or 'axis', got {self.mug_frame!r}")
+        dirs = self.photo_dirs
+        if isinstance(dirs, (str, os.PathLike)) or not isinstance(dirs, (tuple, list)):
+            raise InputError(f"photo_dirs must be a sequence of folder paths, got {describe(dirs)}")
+        if not all(isinstance(d, (str, os.PathLike)) for d in dirs):
+            raise InputError(f"photo_dirs must be a sequence of folder paths, got {describe(dirs)}")
+        object.__setattr__(self, "photo_dirs", tuple(os.fspath(d) for d in dirs))
+        for name in _PHOTO_PROBS:
+            check_range(name, getattr(self, name), 0.0, 1.0)
+            object.__setattr__(self, name, float(getattr(self, name)))
+        if not isinstance(self.negatives, bool):
+            raise InputError(f"negatives must be a bool, got {describe(self.negatives)}")
+        if self.negatives and not self.photo_dirs:
+            raise InputError("photo_dirs must name the folders of object-free photos when negatives=True, got none")
 
     def _pair(self, name: str, low: float, high: float, integer: bool = False) -> None:
         v = getattr(self, name)
@@ -131,8 +168,18 @@ class SynthConfig:
         return REAL275_INTRINSICS.resized(self.width, self.height)
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-ready dict of the fields (the camera as a dict or None)."""
+        """JSON-ready dict of the fields (the camera as a dict or None).
+
+        Without ``photo_dirs`` the photo fields (and ``negatives`` when False) are left
+        out, so a dataset written before they existed still resumes (its recorded options
+        are the same dict).
+        """
         d = {f.name: getattr(self, f.name) for f in fields(self)}
+        if not self.photo_dirs:
+            for name in ("photo_dirs", *_PHOTO_PROBS):
+                del d[name]
+        if not self.negatives:
+            del d["negatives"]
         d["camera"] = None if self.camera is None else self.camera.to_dict()
         for k, v in d.items():
             if isinstance(v, tuple):

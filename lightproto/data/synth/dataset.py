@@ -4,7 +4,10 @@ Layout: ``OUT/<split>/<index // 10 : 05d>/<index % 10 : 04d>_{color,mask,coord,d
 ``_meta.txt`` and ``_label.pkl`` (ten images per folder, like CAMERA25), written by
 :func:`lightproto.data.nocs.write_sample`, which writes ``_label.pkl`` last, so an image
 is complete exactly when its label exists. ``OUT/<split>_list.txt`` lists the complete
-images, ``OUT/<split>/camera.json`` holds the intrinsics (read by
+images; it is written before the first image is started, rewritten every 10 s and at the
+end, and never lists an image before its label exists, so that a killed run leaves nothing
+half-written for :class:`lightproto.data.NOCSDataset` to read (with a list file it does
+not walk the folders). ``OUT/<split>/camera.json`` holds the intrinsics (read by
 :class:`lightproto.data.NOCSDataset`) and ``OUT/<split>/synth_config.json`` records the
 seed and the options, so that resuming with other options is refused instead of mixing
 two datasets.
@@ -29,6 +32,7 @@ from ..._io import atomic_write_text
 from ...errors import InputError, check_range, describe
 from ..nocs import NOCSSample, bboxes_from_instance_map, is_complete, write_camera_file, write_sample
 from .config import SynthConfig
+from .domain import library_for
 from .generator import SynthScene, render_scene, split_key
 
 __all__ = ["scene_prefix", "write_scene", "generate", "GenerateReport", "SynthDataset", "to_nocs_sample"]
@@ -38,6 +42,8 @@ log = logging.getLogger(__name__)
 #: Images per folder (as CAMERA25).
 IMAGES_PER_FOLDER = 10
 _CONFIG_FILE = "synth_config.json"
+#: Seconds between rewrites of the list file during a run (it is also written first and last).
+_LIST_EVERY_S = 10.0
 
 
 def scene_prefix(out_dir: str | os.PathLike[str], split: str, index: int) -> Path:
@@ -210,7 +216,10 @@ class GenerateReport:
 
 
 def _record(config: SynthConfig, split: str, seed: int) -> dict[str, Any]:
-    return {"generator": "lightproto.synth", "split": split, "seed": int(seed), "config": config.to_dict()}
+    record = {"generator": "lightproto.synth", "split": split, "seed": int(seed), "config": config.to_dict()}
+    if config.photo_dirs:  # another photo set gives other images: resuming with it is refused
+        record["photos"] = library_for(config).fingerprint()
+    return record
 
 
 def _check_record(split_dir: Path, record: dict[str, Any]) -> None:
@@ -241,15 +250,18 @@ def _init_worker() -> None:
     cv2.setNumThreads(1)  # one core per worker process
 
 
-def _write_list(out: Path, split: str, indices: range) -> Path:
-    rows = []
-    for i in indices:
-        p = scene_prefix(out, split, i)
-        if is_complete(p):
-            rows.append(p.relative_to(out).as_posix())
+def _write_list(out: Path, split: str, complete: set[int]) -> Path:
+    """Write ``OUT/<split>_list.txt`` listing the images of ``complete`` (indices), sorted."""
+    rows = [scene_prefix(out, split, i).relative_to(out).as_posix() for i in sorted(complete)]
     path = out / f"{split}_list.txt"
     atomic_write_text(path, "".join(r + "\n" for r in rows))
     return path
+
+
+def _complete_indices(out: Path, split: str, indices: range) -> set[int]:
+    """The indices in ``indices`` and beyond them (earlier runs) whose image is complete."""
+    top = max(indices.stop, _max_index(out / split) + 1)
+    return {i for i in range(0, top) if is_complete(scene_prefix(out, split, i))}
 
 
 def generate(
@@ -300,33 +312,44 @@ def generate(
     write_camera_file(split_dir, cfg.intrinsics)  # NOCSDataset reads the intrinsics from it
     t0 = time.perf_counter()
     indices = range(int(start), int(start) + int(count))
+    complete = _complete_indices(out, split, indices)
+    # The list exists before the first image is started and only ever lists complete images,
+    # so a run killed at any point (kill -9 skips every finally) leaves no half-written image
+    # for NOCSDataset(OUT, split) to find: with a list file it never walks the folders.
+    list_file = _write_list(out, split, complete)
     todo = []
     skipped = 0
     for i in indices:
-        prefix = scene_prefix(out, split, i)
-        if is_complete(prefix):
+        if i in complete:
             skipped += 1
             if progress is not None:
                 progress(1)
         else:
-            todo.append((cfg, split, i, int(seed), str(prefix)))
+            todo.append((cfg, split, i, int(seed), str(scene_prefix(out, split, i))))
     written = 0
+    last_list = time.perf_counter()
+
+    def finished(index: int) -> None:
+        nonlocal written, last_list
+        written += 1
+        complete.add(index)
+        if progress is not None:
+            progress(1)
+        if time.perf_counter() - last_list > _LIST_EVERY_S:
+            _write_list(out, split, complete)
+            last_list = time.perf_counter()
+
     try:
         if workers == 1 or len(todo) <= 1:
             for job in todo:
-                _render_and_write(job)
-                written += 1
-                if progress is not None:
-                    progress(1)
+                finished(_render_and_write(job))
         else:
             ctx = get_context("spawn")
             with ProcessPoolExecutor(max_workers=int(workers), mp_context=ctx, initializer=_init_worker) as pool:
-                for _ in pool.map(_render_and_write, todo, chunksize=max(1, min(8, len(todo) // (4 * workers)))):
-                    written += 1
-                    if progress is not None:
-                        progress(1)
+                for index in pool.map(_render_and_write, todo, chunksize=max(1, min(8, len(todo) // (4 * workers)))):
+                    finished(index)
     finally:
-        list_file = _write_list(out, split, range(0, max(indices.stop, _max_index(split_dir) + 1)))
+        list_file = _write_list(out, split, complete)
     log.info("synth %s: wrote %d, skipped %d images in %.1f s", split, written, skipped, time.perf_counter() - t0)
     return GenerateReport(written, skipped, time.perf_counter() - t0, str(list_file))
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import zlib
 from dataclasses import dataclass
 
@@ -11,13 +12,16 @@ from numpy.typing import NDArray
 from ...errors import InputError, check_range, describe
 from ...types import CATEGORIES, F64, Camera
 from .config import SPLIT_KEYS, SynthConfig
-from .render import render_layout
+from .domain import library_for, photo_backdrop, photo_rng, randomize_layout
+from .render import develop, render_layout
 from .scene import sample_layout
 
 __all__ = ["SynthInstance", "SynthScene", "scene_rng", "render_scene", "split_key", "BACKGROUND_ID"]
 
 #: Instance-map value of background pixels (NOCS layout).
 BACKGROUND_ID = 255
+#: Split names: plain folder names, so ``OUT/<split>`` stays inside OUT (no "..", no separators).
+_SPLIT_NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.-]{0,127}")
 #: A mug handle needs at least this many visible pixels to count as visible.
 _HANDLE_MIN_PIXELS = 3
 
@@ -25,12 +29,18 @@ _HANDLE_MIN_PIXELS = 3
 def split_key(split: str) -> int:
     """The integer that keys a split's random stream: fixed for train/val/test, else CRC-32 of the name.
 
+    A split is also a folder under the dataset root, so it must be a plain name: letters,
+    digits, ``_``, ``-`` and ``.``, not starting with ``.`` (``..`` would write outside it).
+
     Example:
         >>> split_key("train"), split_key("val"), split_key("test")
         (1, 2, 3)
     """
-    if not isinstance(split, str) or not split or any(c.isspace() or c in "/\\" for c in split):
-        raise InputError(f"split must be a non-empty name without whitespace or slashes, got {split!r}")
+    if not isinstance(split, str) or not _SPLIT_NAME.fullmatch(split):
+        raise InputError(
+            "split must be a plain folder name (1-128 letters, digits, '_', '-' or '.', not starting with '.'), "
+            f"got {split!r}"
+        )
     if split in SPLIT_KEYS:
         return SPLIT_KEYS[split]
     return 1000 + zlib.crc32(split.encode("utf-8"))
@@ -131,6 +141,24 @@ def _model_name(kind: str, split: str, seed: int, index: int, k: int) -> str:
     return f"synth_{kind}_{split}_s{seed}_i{index}_o{k}"
 
 
+def _render_negative(cfg: SynthConfig, split: str, index: int, seed: int, rng: np.random.Generator) -> SynthScene:
+    """An object-free sample: a photo crop through the sensor model, background only, no depth."""
+    cam = cfg.intrinsics
+    H, W = cfg.height, cfg.width
+    linear = photo_backdrop(library_for(cfg), rng, H, W)
+    return SynthScene(
+        image=develop(linear, H, W, cfg.sensor_effects, rng),
+        instance_map=np.full((H, W), BACKGROUND_ID, np.uint8),
+        nocs=np.full((H, W, 3), np.nan, np.float32),
+        depth=np.zeros((H, W), np.float32),
+        camera=cam,
+        instances=(),
+        split=split,
+        index=index,
+        seed=seed,
+    )
+
+
 def render_scene(config: SynthConfig | None = None, split: str = "train", index: int = 0, seed: int = 0) -> SynthScene:
     """Render image ``index`` of ``split`` with ``seed``: a pure function of its arguments.
 
@@ -141,10 +169,12 @@ def render_scene(config: SynthConfig | None = None, split: str = "train", index:
         seed: dataset seed (>= 0).
 
     Returns:
-        The :class:`SynthScene`.
+        The :class:`SynthScene`. With ``config.negatives`` an object-free sample: a crop of
+        a photo of ``config.photo_dirs`` (no instances, background-only instance map,
+        NaN NOCS, zero depth = no depth).
 
     Raises:
-        InputError: for a bad config, split, index or seed.
+        InputError: for a bad config, split, index or seed, or photo folders without images.
 
     Note:
         Labelling rule: a target whose front surface covers at least
@@ -163,8 +193,14 @@ def render_scene(config: SynthConfig | None = None, split: str = "train", index:
     if not isinstance(cfg, SynthConfig):
         raise InputError(f"config must be a SynthConfig or None, got {describe(config)}")
     rng = scene_rng(seed, split, index)
+    if cfg.negatives:
+        return _render_negative(cfg, split, int(index), int(seed), rng)
     layout = sample_layout(cfg, rng)
-    out = render_layout(layout, cfg.sensor_effects, cfg.shadows, rng)
+    backdrop = None
+    if cfg.photo_dirs:  # photo draws come from their own stream: the layout stays the same
+        prng = photo_rng(int(seed), split_key(split), int(index))
+        layout, backdrop = randomize_layout(layout, cfg, library_for(cfg), prng)
+    out = render_layout(layout, cfg.sensor_effects, cfg.shadows, rng, backdrop)
     objs = layout.objects
     n_obj = len(objs)
     obj_idx = out.object_index.reshape(-1)

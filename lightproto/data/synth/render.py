@@ -23,12 +23,13 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from ...errors import InputError
 from ...types import F64
 from .appearance import Material, sample_texture
 from .raster import rasterize
 from .scene import SceneLayout
 
-__all__ = ["RenderedLayout", "render_layout"]
+__all__ = ["RenderedLayout", "render_layout", "develop"]
 
 F32 = NDArray[np.float32]
 
@@ -290,7 +291,7 @@ def _shade_background(
             u, v = (wx + wz) * tile, -wy * tile
             n_w = None
         mat = room.materials[sid]
-        albedo = sample_texture(mat.texture, u, v)
+        albedo = sample_texture(mat.texture, u, v, mat.wrap_v)
         if n_w is None:
             normals = np.array([[1.0, 0, 0], [-1.0, 0, 0], [0, 0, 1.0], [0, 0, -1.0]], np.float32)[side]
             ndl = np.clip(normals @ light.direction.astype(np.float32), 0.0, None)
@@ -452,7 +453,25 @@ def _soften_edges(img: F32, surface_id: NDArray[np.int32], H: int, W: int) -> F3
     return out
 
 
-def render_layout(layout: SceneLayout, sensor_effects: bool, shadows: bool, rng: np.random.Generator) -> RenderedLayout:
+def develop(img: F32, H: int, W: int, sensor_effects: bool, rng: np.random.Generator) -> NDArray[np.uint8]:
+    """Linear RGB (H*W, 3) or (H, W, 3) float32 -> the (H, W, 3) uint8 image, through the sensor model.
+
+    With ``sensor_effects``: exposure, white balance, vignetting, blur, then gamma 2.2 with
+    sensor noise (drawn from ``rng``); without: gamma 2.2 only.
+    """
+    img = np.asarray(img, np.float32).reshape(H * W, 3)
+    if sensor_effects:
+        return _encode(_sensor(img, H, W, rng), H, W, rng)
+    return _encode(img, H, W, None)
+
+
+def render_layout(
+    layout: SceneLayout,
+    sensor_effects: bool,
+    shadows: bool,
+    rng: np.random.Generator,
+    backdrop: F32 | None = None,
+) -> RenderedLayout:
     """Render a layout to colour, per-pixel object index, part, NOCS and depth.
 
     Args:
@@ -460,6 +479,9 @@ def render_layout(layout: SceneLayout, sensor_effects: bool, shadows: bool, rng:
         sensor_effects: apply exposure, white balance, vignetting, blur and noise.
         shadows: draw soft shadows on the table.
         rng: the scene's generator (sensor effects draw from it).
+        backdrop: (H, W, 3) float32 linear RGB shown instead of the room and table (a
+            photo), without shadows; None renders the room. The depth, the masks and
+            the depth test of the objects are the room's either way.
 
     Returns:
         The :class:`RenderedLayout`.
@@ -469,7 +491,12 @@ def render_layout(layout: SceneLayout, sensor_effects: bool, shadows: bool, rng:
     V, F, A, fobj, fmat, fpart, materials = _gather_objects(layout)
     frag = rasterize(V, F, cam.K, H, W)
     xs, ys = _camera_rays(layout)
-    img = np.ascontiguousarray(_background_image(layout, H, W, shadows)).reshape(H * W, 3)
+    if backdrop is None:
+        img = np.ascontiguousarray(_background_image(layout, H, W, shadows)).reshape(H * W, 3)
+    else:
+        if backdrop.shape != (H, W, 3) or backdrop.dtype != np.float32:
+            raise InputError(f"backdrop must be ({H}, {W}, 3) float32, got {backdrop.shape} {backdrop.dtype}")
+        img = np.array(backdrop, np.float32).reshape(H * W, 3)
     obj_map = np.full(H * W, -1, np.int32)
     part_map = np.full(H * W, -1, np.int32)
     nocs = np.full((H * W, 3), np.nan, np.float32)
@@ -490,13 +517,8 @@ def render_layout(layout: SceneLayout, sensor_effects: bool, shadows: bool, rng:
         nocs[pix] = at[:, 6:9]
 
     img = _soften_edges(img, obj_map * 64 + part_map, H, W)
-    if sensor_effects:
-        img = _sensor(img, H, W, rng)
-        image = _encode(img, H, W, rng)
-    else:
-        image = _encode(img, H, W, None)
     return RenderedLayout(
-        image=image,
+        image=develop(img, H, W, sensor_effects, rng),
         object_index=obj_map.reshape(H, W),
         part=part_map.reshape(H, W),
         nocs=nocs.reshape(H, W, 3),
