@@ -173,11 +173,12 @@ class PhotoLibrary:
                     log.debug("%s: %dx%d is smaller than min_side %d, skipped", p, *size, self.min_side)
                 else:
                     ok.append((p, size))
-            variants = [(p, s) for p, s in ok if _VARIANT.match(p.stem)]
+            variants = [v for v in ok if _VARIANT.match(v[0].stem)]
             if len(variants) > 1:  # resolution variants of one picture: keep one
                 big = [v for v in variants if max(v[1]) >= self.max_side]
                 keep = min(big, key=lambda v: v[1][0] * v[1][1]) if big else max(variants, key=lambda v: max(v[1]))
-                ok = [v for v in ok if v not in variants or v is keep]
+                drop = {v[0] for v in variants} - {keep[0]}
+                ok = [v for v in ok if v[0] not in drop]
             out.extend(str(p) for p, _ in ok)
         return sorted(out)
 
