@@ -49,12 +49,22 @@ def test_exclusions_resolution_variants_and_pixel_limit(tmp_path):
     for w, h in ((400, 300), (800, 600), (1600, 1200)):
         cv2.imwrite(str(other / f"{w}x{h}.png"), _gradient(h, w))
     cv2.imwrite(str(pics / "800x600.png"), _gradient(600, 800))
+    cv2.imwrite(str(other / "1080x1920.png"), _gradient(1920, 1080))  # a portrait phone variant: not taken
+    cv2.imwrite(str(other.parent / "screenshot.png"), _gradient(300, 400))  # KDE's thumbnail of the same
     cv2.imwrite(str(tmp_path / "Wine_by_Jakkub_Mede.jpg"), _gradient(300, 400))
     lib = PhotoLibrary([tmp_path], max_side=700, exclude=("Cups", *DEFAULT_EXCLUDE))
     # one picture per variant folder: the smallest that reaches max_side; the excluded ones are gone
     assert [p[len(str(tmp_path)) + 1 :] for p in lib.paths] == ["wallpapers/Hills/contents/images/800x600.png"]
-    assert len(PhotoLibrary([tmp_path], max_side=5000, exclude=("Cups",))) == 2  # the largest variant + Wine
-    assert len(PhotoLibrary([tmp_path], max_pixels=500_000, exclude=("Cups",), min_side=10)) == 2  # 400x300, Wine
+
+    def names(lib):
+        return [p.split("/")[-1] for p in lib.paths]
+
+    # none reaches 5000 px: the largest landscape variant; without the default patterns the thumbnail is back
+    assert names(PhotoLibrary([tmp_path], max_side=5000, exclude=("Cups",))) == [
+        "Wine_by_Jakkub_Mede.jpg", "1600x1200.png", "screenshot.png"
+    ]  # fmt: skip
+    # headers above max_pixels are skipped before anything is decoded
+    assert names(PhotoLibrary([tmp_path], max_pixels=500_000, exclude=("Cups", *DEFAULT_EXCLUDE))) == ["800x600.png"]
 
 
 def test_decoding_is_bounded_and_jpegs_decode_reduced(photo_dir):
@@ -117,3 +127,12 @@ def test_bad_arguments_and_empty_libraries_are_refused(tmp_path):
     assert len(empty) == 0
     with pytest.raises(InputError, match="at least one image"):
         empty.crop(np.random.default_rng(0), (8, 8))
+
+
+def test_sized_copies_and_symlinks_count_once(tmp_path):
+    cv2.imwrite(str(tmp_path / "Elephants.jpg"), _gradient(300, 400))
+    cv2.imwrite(str(tmp_path / "Elephants_3840x2160.jpg"), _gradient(600, 800))
+    cv2.imwrite(str(tmp_path / "Other_1x1.png"), _gradient(300, 400))  # no "Other.png": a picture of its own
+    (tmp_path / "link.jpg").symlink_to(tmp_path / "Elephants.jpg")
+    names = [p[len(str(tmp_path)) + 1 :] for p in PhotoLibrary([tmp_path, tmp_path]).paths]
+    assert names == ["Elephants.jpg", "Other_1x1.png"]

@@ -13,7 +13,9 @@ Two rules keep a wallpaper package from being counted wrong:
 
 * **Resolution variants.** Files of one folder named only by their size (``1920x1080.jpg``,
   ``5120x2880.png``: KDE Plasma's ``contents/images/``) are one picture: the library keeps
-  the smallest whose long side reaches ``max_side`` (else the largest).
+  a landscape one if there is one, the smallest whose long side reaches ``max_side`` (else
+  the largest). KDE's ``contents/screenshot.*`` thumbnails are excluded (below), and so is
+  ``Name_3840x2160.jpg`` beside ``Name.jpg``; a file reached twice (symlinks) counts once.
 * **Excluded pictures.** :data:`DEFAULT_EXCLUDE` names the pictures of the documented Debian
   packages that show one of the six categories (a bottle, a bowl, cups, a can of brushes):
   unlabelled, they would teach the model that those objects are background. See
@@ -50,10 +52,12 @@ log = logging.getLogger(__name__)
 
 #: File suffixes listed (case-insensitive). SVG is not: OpenCV does not rasterise it.
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".webp", ".bmp", ".tif", ".tiff")
-#: Pictures of the documented packages that show a target category (fnmatch patterns, matched
-#: against every component of a file's path): Plasma's ColorfulCups (cups), Lomiri's
-#: Picture_0B (a bowl), Picture_1A (brushes in a can) and Wine (a bottle).
+#: Left out by default (fnmatch patterns, matched against every component of a file's path):
+#: the pictures of the documented packages that show a target category, Plasma's ColorfulCups
+#: (cups), Lomiri's Picture_0B (a bowl), Picture_1A (brushes in a can) and Wine (a bottle);
+#: and Plasma's ``screenshot.*`` thumbnails (copies of a wallpaper beside it).
 DEFAULT_EXCLUDE = (
+    "screenshot.*",
     "ColorfulCups",
     "Picture_0B_by_freespace.*",
     "Picture_1A_by_freespace.*",
@@ -67,6 +71,7 @@ DEFAULT_CACHE_BYTES = 256 * 2**20
 DEFAULT_MAX_PIXELS = 100_000_000
 
 _VARIANT = re.compile(r"^\d+x\d+$")
+_SIZED = re.compile(r"_\d+x\d+$")
 _REDUCED = ((8, cv2.IMREAD_REDUCED_COLOR_8), (4, cv2.IMREAD_REDUCED_COLOR_4), (2, cv2.IMREAD_REDUCED_COLOR_2))
 
 U8 = NDArray[np.uint8]
@@ -151,11 +156,15 @@ class PhotoLibrary:
 
     def _list(self, roots: Sequence[Path]) -> list[str]:
         files: set[Path] = set()
+        real: set[str] = set()
         for r in roots:
-            found = [r] if r.is_file() else (p for p in r.rglob("*") if p.is_file())
+            found = [r] if r.is_file() else sorted(p for p in r.rglob("*") if p.is_file())
             for p in found:
                 if p.suffix.lower() in IMAGE_SUFFIXES and not p.name.startswith(".") and not _excluded(p, self.exclude):
-                    files.add(p)
+                    target = os.path.realpath(p)
+                    if target not in real:  # a symlink or an overlapping folder lists a file once
+                        real.add(target)
+                        files.add(p)
         by_folder: dict[Path, list[Path]] = {}
         for p in files:
             by_folder.setdefault(p.parent, []).append(p)
@@ -174,11 +183,15 @@ class PhotoLibrary:
                 else:
                     ok.append((p, size))
             variants = [v for v in ok if _VARIANT.match(v[0].stem)]
-            if len(variants) > 1:  # resolution variants of one picture: keep one
-                big = [v for v in variants if max(v[1]) >= self.max_side]
-                keep = min(big, key=lambda v: v[1][0] * v[1][1]) if big else max(variants, key=lambda v: max(v[1]))
+            if len(variants) > 1:  # resolution variants of one picture: keep one, landscape if there is one
+                landscape = [v for v in variants if v[1][0] >= v[1][1]] or variants
+                big = [v for v in landscape if max(v[1]) >= self.max_side]
+                keep = min(big, key=lambda v: v[1][0] * v[1][1]) if big else max(landscape, key=lambda v: max(v[1]))
                 drop = {v[0] for v in variants} - {keep[0]}
                 ok = [v for v in ok if v[0] not in drop]
+            stems = {p.stem for p, _ in ok}
+            # "Name_3840x2160.jpg" beside "Name.jpg" is the same picture again (MATE's Elephants)
+            ok = [v for v in ok if not (_SIZED.search(v[0].stem) and _SIZED.sub("", v[0].stem) in stems)]
             out.extend(str(p) for p, _ in ok)
         return sorted(out)
 
