@@ -158,6 +158,9 @@ def test_cli_photos_and_negatives(tmp_path, photos, capsys):
     capsys.readouterr()
     assert main(["synth", str(out), "--photos", photos, "--negatives", photos, *common]) == 2
     assert capsys.readouterr().err.count("\n") == 1
+    assert main(["synth", str(tmp_path / "other"), "--photos", str(tmp_path / "nowhere"), *common]) == 2
+    assert capsys.readouterr().err.startswith("error: folders must be existing")
+    assert not (tmp_path / "other").exists()
     with pytest.raises(SystemExit):
         main(["synth", str(out), "--photos", photos, "--photo-background", "1.5", *common])
 

@@ -14,6 +14,12 @@ Image ``i`` of split ``s`` with seed ``k`` is a pure function of ``(config, s, i
 >>> scene.image.shape, scene.instance_map.shape
 ((120, 160, 3), (120, 160))
 
+With ``SynthConfig(photo_dirs=...)`` real photos (a :class:`PhotoLibrary`) become backdrops
+and textures of rooms, objects and distractors (domain randomisation; the layout and ground
+truth stay those of the same image without photos), and ``SynthConfig(negatives=True)``
+renders object-free photo samples instead of scenes; sources and licences:
+``docs/photo_sources.md``.
+
 ``generate(out_dir, split, count, seed, workers=...)`` writes a dataset (resumable);
 ``SynthDataset(length, split, seed)`` renders NOCSSample items on the fly for a training
 loop; ``preview(path, ...)`` writes a contact sheet. Object conventions (canonical
@@ -25,6 +31,7 @@ from __future__ import annotations
 from .config import REAL275_INTRINSICS, SynthConfig
 from .dataset import GenerateReport, SynthDataset, generate, scene_prefix, to_nocs_sample, write_scene
 from .generator import SynthInstance, SynthScene, render_scene, scene_rng, split_key
+from .photos import PhotoLibrary
 from .preview import contact_sheet, preview
 from .shapes import ObjectModel, make_distractor, make_object
 
@@ -44,6 +51,7 @@ __all__ = [
     "to_nocs_sample",
     "preview",
     "contact_sheet",
+    "PhotoLibrary",
     "ObjectModel",
     "make_object",
     "make_distractor",

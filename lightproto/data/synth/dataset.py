@@ -305,10 +305,11 @@ def generate(
     check_range("seed", seed, 0, None, integer=True)
     check_range("workers", workers, 1, 256, integer=True)
     check_range("start", start, 0, None, integer=True)
+    record = _record(cfg, split, int(seed))  # lists the photos first: a bad photo folder writes nothing
     out = Path(out_dir)
     split_dir = out / split
     split_dir.mkdir(parents=True, exist_ok=True)
-    _check_record(split_dir, _record(cfg, split, int(seed)))
+    _check_record(split_dir, record)
     write_camera_file(split_dir, cfg.intrinsics)  # NOCSDataset reads the intrinsics from it
     t0 = time.perf_counter()
     indices = range(int(start), int(start) + int(count))
