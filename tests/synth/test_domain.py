@@ -220,3 +220,37 @@ def test_a_first_run_killed_mid_image_leaves_nothing_half_written_to_read(tmp_pa
     # the resumed run finishes it and lists all five
     assert main(["synth", str(out), "--split", "train", "--images", "5", "--size", "48x36", "--no-progress"]) == 0
     assert len(NOCSDataset(out, "train")) == 5
+
+
+@pytest.mark.slow
+def test_train_runs_on_a_mix_with_negatives_and_the_foreground_loss_sees_them(tmp_path, photos):
+    data = tmp_path / "data"
+    common = ["--size", "64x48", "--no-progress"]
+    assert main(["synth", str(data), "--split", "train", "--images", "3", "--photos", photos, *common]) == 0
+    assert main(["synth", str(data), "--split", "neg", "--images", "2", "--negatives", photos, *common]) == 0
+    backend = ["--backend-config", '{"preset": "tiny", "input_size": [48, 64]}', "--batch-size", "2"]
+    run = ["--warmup", "1", "--log-every", "1", "--threads", "1", "--n-vertices", "64", *backend]
+    mix = [f"{data}::train", f"{data}::neg"]
+    assert (
+        main(
+            [
+                "train",
+                "--data",
+                *mix,
+                "--weights",
+                "0.8",
+                "0.2",
+                "--iterations",
+                "3",
+                "--out",
+                str(tmp_path / "a"),
+                *run,
+            ]
+        )
+        == 0
+    )
+    # negatives alone: no vertex is visible (no contrastive term), the dice loss on the empty masks is all there is
+    assert main(["train", "--data", mix[1], "--iterations", "2", "--out", str(tmp_path / "b"), *run]) == 0
+    rows = [json.loads(line) for line in (tmp_path / "b" / "train.jsonl").read_text().splitlines()]
+    rows = [r for r in rows if "dice_mean" in r]
+    assert rows and all(r["contrast_mean"] == 0.0 and r["dice_mean"] > 0.5 for r in rows)

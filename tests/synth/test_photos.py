@@ -136,3 +136,11 @@ def test_sized_copies_and_symlinks_count_once(tmp_path):
     (tmp_path / "link.jpg").symlink_to(tmp_path / "Elephants.jpg")
     names = [p[len(str(tmp_path)) + 1 :] for p in PhotoLibrary([tmp_path, tmp_path]).paths]
     assert names == ["Elephants.jpg", "Other_1x1.png"]
+
+
+def test_the_linear_lookup_table_equals_the_power_law():
+    from lightproto.data.synth.appearance import to_linear
+    from lightproto.data.synth.photos import srgb8_to_linear
+
+    v = np.arange(256, dtype=np.uint8).reshape(16, 16)
+    assert np.array_equal(srgb8_to_linear(v), to_linear(v.astype(np.float32) * np.float32(1.0 / 255.0)))

@@ -30,9 +30,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ...errors import InputError
-from .appearance import Material, to_linear
+from .appearance import Material
 from .config import SynthConfig
-from .photos import PhotoLibrary, shared_library
+from .photos import PhotoLibrary, shared_library, srgb8_to_linear
 from .scene import SceneLayout
 
 __all__ = ["photo_rng", "library_for", "randomize_layout", "photo_backdrop", "PHOTO_STREAM", "NEGATIVE_SCALE"]
@@ -71,8 +71,7 @@ def _photo_material(material: Material, texture: F32, wrap_v: bool = False) -> M
 
 def photo_backdrop(library: PhotoLibrary, rng: np.random.Generator, height: int, width: int) -> F32:
     """A photo crop of the image size as linear RGB (H, W, 3) float32 in [0, 1]."""
-    crop = library.crop(rng, (height, width), scale=NEGATIVE_SCALE)
-    return to_linear(crop.astype(np.float32) * np.float32(1.0 / 255.0))
+    return srgb8_to_linear(library.crop(rng, (height, width), scale=NEGATIVE_SCALE))
 
 
 def randomize_layout(

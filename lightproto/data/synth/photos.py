@@ -17,7 +17,8 @@ Two rules keep a wallpaper package from being counted wrong:
   the largest). KDE's ``contents/screenshot.*`` thumbnails are excluded (below), and so is
   ``Name_3840x2160.jpg`` beside ``Name.jpg``; a file reached twice (symlinks) counts once.
 * **Excluded pictures.** :data:`DEFAULT_EXCLUDE` names the pictures of the documented Debian
-  packages that show one of the six categories (a bottle, a bowl, cups, a can of brushes):
+  packages that show one of the six categories (a bottle, a bowl, cups, a can of brushes,
+  rendered cylinders):
   unlabelled, they would teach the model that those objects are background. See
   ``docs/photo_sources.md``.
 
@@ -46,7 +47,14 @@ from numpy.typing import NDArray
 from ...errors import DataError, InputError, check_range, describe
 from .appearance import to_linear
 
-__all__ = ["PhotoLibrary", "IMAGE_SUFFIXES", "DEFAULT_EXCLUDE", "DEFAULT_MAX_SIDE", "DEFAULT_CACHE_BYTES"]
+__all__ = [
+    "PhotoLibrary",
+    "srgb8_to_linear",
+    "IMAGE_SUFFIXES",
+    "DEFAULT_EXCLUDE",
+    "DEFAULT_MAX_SIDE",
+    "DEFAULT_CACHE_BYTES",
+]
 
 log = logging.getLogger(__name__)
 
@@ -54,10 +62,12 @@ log = logging.getLogger(__name__)
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".webp", ".bmp", ".tif", ".tiff")
 #: Left out by default (fnmatch patterns, matched against every component of a file's path):
 #: the pictures of the documented packages that show a target category, Plasma's ColorfulCups
-#: (cups), Lomiri's Picture_0B (a bowl), Picture_1A (brushes in a can) and Wine (a bottle);
-#: and Plasma's ``screenshot.*`` thumbnails (copies of a wallpaper beside it).
+#: (cups), Lomiri's Picture_0B (a bowl), Picture_1A (brushes in a can) and Wine (a bottle),
+#: GNOME's licorice-* (rendered short cylinders, like cans or bowls seen from above); and
+#: Plasma's ``screenshot.*`` thumbnails (copies of a wallpaper beside it).
 DEFAULT_EXCLUDE = (
     "screenshot.*",
+    "licorice-*",
     "ColorfulCups",
     "Picture_0B_by_freespace.*",
     "Picture_1A_by_freespace.*",
@@ -326,11 +336,25 @@ class PhotoLibrary:
         Returns:
             (size, 2 size, 3) float32, or (2 size, 2 size, 3) with ``tile``, linear RGB in [0, 1].
         """
-        c = self.crop(rng, (size, size), scale=(0.1, 0.6), flip=True)
-        c = np.concatenate([c, c[:, ::-1]], axis=1)
+        lin = srgb8_to_linear(self.crop(rng, (size, size), scale=(0.1, 0.6), flip=True))
+        lin = np.concatenate([lin, lin[:, ::-1]], axis=1)
         if tile:
-            c = np.concatenate([c, c[::-1]], axis=0)
-        return to_linear(c.astype(np.float32) * np.float32(1.0 / 255.0))
+            lin = np.concatenate([lin, lin[::-1]], axis=0)
+        return lin
+
+
+#: to_linear of every 8-bit value: a table lookup is ~10x faster than the power per pixel.
+_LINEAR = to_linear(np.arange(256, dtype=np.float32) * np.float32(1.0 / 255.0))
+
+
+def srgb8_to_linear(image: U8) -> NDArray[np.float32]:
+    """(..., 3) uint8 sRGB -> float32 linear RGB in [0, 1]; equal to ``to_linear(image / 255)``.
+
+    Example:
+        >>> srgb8_to_linear(np.array([[0, 128, 255]], np.uint8)).round(4)
+        array([[0.    , 0.2195, 1.    ]], dtype=float32)
+    """
+    return _LINEAR[image]
 
 
 _SHARED: dict[tuple[tuple[str, ...], int], PhotoLibrary] = {}
