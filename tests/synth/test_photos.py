@@ -144,3 +144,23 @@ def test_the_linear_lookup_table_equals_the_power_law():
 
     v = np.arange(256, dtype=np.uint8).reshape(16, 16)
     assert np.array_equal(srgb8_to_linear(v), to_linear(v.astype(np.float32) * np.float32(1.0 / 255.0)))
+
+
+@pytest.mark.parametrize(
+    "folder", [("site-packages", "skimage", "data"), ("sklearn", "datasets", "images"), ("opencv-doc", "examples")]
+)
+def test_the_projects_real_photo_test_images_are_refused(tmp_path, folder):
+    d = tmp_path.joinpath(*folder)
+    d.mkdir(parents=True)
+    cv2.imwrite(str(d / "coffee.png"), _gradient(300, 400))
+    with pytest.raises(InputError, match="real-photo test images"):
+        PhotoLibrary([tmp_path])
+    samples = tmp_path / "opencv" / "samples" / "data"
+    ok = tmp_path / "mine" / "samples" / "data"  # "samples/data" alone is not OpenCV's
+    ok.mkdir(parents=True)
+    cv2.imwrite(str(ok / "x.png"), _gradient(300, 400))
+    assert len(PhotoLibrary([ok])) == 1
+    samples.mkdir(parents=True)
+    cv2.imwrite(str(samples / "fruits.jpg"), _gradient(300, 400))
+    with pytest.raises(InputError, match="real-photo test images"):
+        PhotoLibrary([samples])

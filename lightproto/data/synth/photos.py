@@ -25,8 +25,9 @@ Two rules keep a wallpaper package from being counted wrong:
 Files whose header gives more than ``max_pixels`` pixels, or that do not decode, are
 skipped with a warning, so a decompression bomb or a stray file costs nothing.
 
-Do not point a library at the scikit-image, scikit-learn or OpenCV sample photos: they are
-the project's real-photo test images.
+The scikit-image, scikit-learn and OpenCV sample photos are the project's real-photo test
+images: a library refuses files below their folders (``skimage/data``,
+``sklearn/datasets/images``, ``opencv-doc``, OpenCV's ``samples/data``).
 """
 
 from __future__ import annotations
@@ -99,6 +100,21 @@ def _header_size(path: Path) -> tuple[int, int] | None:
     return int(w), int(h)
 
 
+#: Folders of the project's real-photo test images (scikit-image, scikit-learn, OpenCV samples):
+#: consecutive path components; a library refuses any file below them.
+_TEST_SET_FOLDERS = (("skimage", "data"), ("sklearn", "datasets", "images"), ("opencv-doc",), ("samples", "data"))
+
+
+def _in_test_set(path: Path) -> bool:
+    parts = tuple(p.lower() for p in Path(os.path.realpath(path)).parts)
+    for seq in _TEST_SET_FOLDERS:
+        n = len(seq)
+        for i in range(len(parts) - n + 1):
+            if parts[i : i + n] == seq and (seq != ("samples", "data") or any("opencv" in q for q in parts[:i])):
+                return True
+    return False
+
+
 def _excluded(path: Path, patterns: Sequence[str]) -> bool:
     return any(fnmatch.fnmatchcase(part, p) for part in path.parts for p in patterns)
 
@@ -120,7 +136,8 @@ class PhotoLibrary:
         paths: the photos, sorted (tuple of str).
 
     Raises:
-        InputError: for bad arguments or a folder that does not exist.
+        InputError: for bad arguments, a folder that does not exist, or one that holds the
+            project's real-photo test images (scikit-image, scikit-learn, OpenCV samples).
 
     Example:
         >>> import tempfile
@@ -171,6 +188,11 @@ class PhotoLibrary:
             found = [r] if r.is_file() else sorted(p for p in r.rglob("*") if p.is_file())
             for p in found:
                 if p.suffix.lower() in IMAGE_SUFFIXES and not p.name.startswith(".") and not _excluded(p, self.exclude):
+                    if _in_test_set(p):
+                        raise InputError(
+                            "folders must not hold the project's real-photo test images (scikit-image, "
+                            f"scikit-learn or OpenCV samples), got {str(p)!r}"
+                        )
                     target = os.path.realpath(p)
                     if target not in real:  # a symlink or an overlapping folder lists a file once
                         real.add(target)
