@@ -27,6 +27,7 @@ JSON schema of :meth:`lightproto.types.Detection.to_dict` (one object per detect
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import functools
 import logging
@@ -52,13 +53,28 @@ if TYPE_CHECKING:
 
 __all__ = [
     "DetectorOptions", "Detector", "detect", "default_detector", "resolve_camera", "as_camera", "DEFAULT_MODEL",
-    "ScaleEstimator", "box_iou", "suppress_across_categories",
+    "ScaleEstimator", "box_iou", "suppress_across_categories", "MAX_THREADS", "CELL_CACHE_SIZE", "MAX_INPUT_SIDE",
 ]
 
 log = logging.getLogger(__name__)
 
 #: Path of the shipped default model file.
 DEFAULT_MODEL = Path(__file__).resolve().parent / "models" / "default.pt"
+
+#: Most torch threads :attr:`DetectorOptions.threads` accepts: the machine's CPU count
+#: (more intra-op threads than cores only adds contention).
+MAX_THREADS: int = max(1, os.cpu_count() or 1)
+
+#: Most cell grids a :class:`Detector` keeps (one per distinct image size, about 100 KB
+#: each); the least recently used one is dropped beyond that.
+CELL_CACHE_SIZE: int = 32
+
+#: Largest value of a C ``int``, the type of the solvers' counts and iterations.
+_C_INT_MAX = 2**31 - 1
+
+#: Longest side in pixels of a model file's backend input size (``input_size``); a
+#: 4096 x 4096 input already needs gigabytes of activations.
+MAX_INPUT_SIDE: int = 4096
 
 #: A scale estimator: ``(category, detection with the mean scale, image) -> scale in metres``.
 ScaleEstimator = Callable[[str, Detection, np.ndarray], float]
@@ -88,7 +104,11 @@ class DetectorOptions:
             category; 0.5 by default); None keeps all, as the paper does (it suppresses only within
             a category).
         seed: seeds every random choice of the solvers.
-        threads: torch intra-op threads for the backend (None = leave torch's setting).
+        threads: torch intra-op threads for the backend, at most :data:`MAX_THREADS` (None =
+            leave torch's setting). ``torch.set_num_threads`` is process-wide, so only the
+            caller sets it: a model file's ``threads`` default is ignored.
+
+    Integer options are bounded by the C ``int`` the solvers take (2**31 - 1).
     """
 
     fg_threshold: float = 0.5
@@ -113,9 +133,9 @@ class DetectorOptions:
         check_range("instance_similarity_threshold", self.instance_similarity_threshold, -1.0, 1.0)
         check_range("pnp_threshold_cells", self.pnp_threshold_cells, 0.0, None, low_open=True)
         check_range("refine_threshold_cells", self.refine_threshold_cells, 0.0, None, low_open=True)
-        check_range("min_points", self.min_points, 6, None, integer=True)
-        check_range("max_instances", self.max_instances, 1, None, integer=True)
-        check_range("max_iters", self.max_iters, 1, None, integer=True)
+        check_range("min_points", self.min_points, 6, _C_INT_MAX, integer=True)
+        check_range("max_instances", self.max_instances, 1, _C_INT_MAX, integer=True)
+        check_range("max_iters", self.max_iters, 1, _C_INT_MAX, integer=True)
         check_range("confidence", self.confidence, 0.0, 1.0, low_open=True, high_open=True)
         check_range("seed", self.seed, 0, 2**31 - 1, integer=True)
         if not isinstance(self.refine, (bool, np.bool_)):
@@ -123,7 +143,7 @@ class DetectorOptions:
         if self.cross_category_iou is not None:
             check_range("cross_category_iou", self.cross_category_iou, 0.0, 1.0, low_open=True)
         if self.threads is not None:
-            check_range("threads", self.threads, 1, None, integer=True)
+            check_range("threads", self.threads, 1, MAX_THREADS, integer=True)
         if self.solver not in ("usac", "colmap"):
             raise InputError(f"solver must be 'usac' or 'colmap', got {self.solver!r}")
         if self.categories is not None:
@@ -230,7 +250,9 @@ class Detector:
         self._vertex_features = torch.from_numpy(np.array(bank.features, dtype=np.float32))
         self._valid = torch.from_numpy(np.array(bank.valid))
         self._vertices = torch.from_numpy(np.array(bank.vertices_padded, dtype=np.float64))
-        self._cells: dict[tuple[int, int], F64] = {}
+        # LRU cache of cell-centre grids, bounded by CELL_CACHE_SIZE; shared by with_options clones
+        self._cells: collections.OrderedDict[tuple[Any, ...], F64] = collections.OrderedDict()
+        self._cells_lock = threading.Lock()
 
     # ------------------------------------------------------------------ construction
     @classmethod
@@ -261,23 +283,25 @@ class Detector:
 
         path = DEFAULT_MODEL if str(model) == "default" else Path(model)
         mf = load_model_file(path)
+        _check_input_size(mf.backend_config.get("input_size"), path)
         try:
             backend = build_backend(mf.backend_name, mf.backend_config)
+            _check_input_size(backend.input_size, path)
             missing = backend.load_state_dict(mf.state_dict, strict=True)
             del missing
-        except InputError as exc:
+        except (InputError, TypeError, ValueError, KeyError) as exc:
             raise ModelError(f"{str(path)!r}: cannot rebuild backend {mf.backend_name!r}: {exc}") from None
         except RuntimeError as exc:
             raise ModelError(f"{str(path)!r}: weights do not fit backend {mf.backend_name!r}: {exc}") from None
         try:
             bank = PrototypeBank.from_state(mf.prototypes)
-        except (InputError, ModelError, KeyError, ValueError) as exc:
+        except (InputError, ModelError, KeyError, ValueError, TypeError, AttributeError, IndexError) as exc:
             raise ModelError(f"{str(path)!r}: bad prototype bank: {exc}") from None
         known = set(DetectorOptions.field_names())
-        defaults = {k: v for k, v in mf.inference.items() if k in known}
         bad = sorted(set(overrides) - known)
         if bad:
             raise InputError(f"overrides must be DetectorOptions fields {sorted(known)}, got unknown {bad}")
+        defaults = _model_defaults(mf.inference, path)
         opts = {**defaults, **overrides}
         if solver is not None:
             opts["solver"] = solver
@@ -341,12 +365,12 @@ class Detector:
         Args:
             images: iterable of paths or RGB arrays.
             cameras: one camera for all images, an iterable of cameras (one per image), or None.
+
+        Raises:
+            InputError: if ``cameras`` gives another number of cameras than there are
+                images (before any detection when both have a length).
         """
-        if cameras is None or isinstance(cameras, (Camera, np.ndarray)) or _is_k_like(cameras):
-            cams: Iterable[Any] = _repeat(cameras)
-        else:
-            cams = cameras
-        for img, cam in zip(images, cams, strict=False):  # cams may repeat forever
+        for img, cam in _pair_cameras(images, cameras):
             yield self(img, cam)
 
     def _read(self, image: Any, camera: Any) -> tuple[np.ndarray, Camera]:
@@ -359,15 +383,22 @@ class Detector:
         return rgb, resolve_camera(camera, rgb.shape[1], rgb.shape[0])
 
     def _cell_pixels(self, h: int, w: int, stride: int, su: float, sv: float) -> F64:
+        """Cell centres in caller pixels, from an LRU cache of :data:`CELL_CACHE_SIZE` grids."""
         key = (h, w, stride, su, sv)
-        cached = self._cells.get(key)  # type: ignore[arg-type]
-        if cached is None:
-            c = cell_centers(h, w, stride)
-            cached = np.empty_like(c)
-            cached[..., 0] = (c[..., 0] + 0.5) * su - 0.5
-            cached[..., 1] = (c[..., 1] + 0.5) * sv - 0.5
-            cached.setflags(write=False)
-            self._cells[key] = cached  # type: ignore[index]
+        with self._cells_lock:
+            cached = self._cells.get(key)
+            if cached is not None:
+                self._cells.move_to_end(key)
+                return cached
+        c = cell_centers(h, w, stride)
+        cached = np.empty_like(c)
+        cached[..., 0] = (c[..., 0] + 0.5) * su - 0.5
+        cached[..., 1] = (c[..., 1] + 0.5) * sv - 0.5
+        cached.setflags(write=False)
+        with self._cells_lock:
+            self._cells[key] = cached
+            while len(self._cells) > CELL_CACHE_SIZE:
+                self._cells.popitem(last=False)
         return cached
 
     def features(self, rgb: np.ndarray) -> Any:
@@ -537,6 +568,42 @@ class Detector:
         return [dets[i] for i in keep]
 
 
+def _check_input_size(size: Any, path: Path) -> None:
+    """Refuse a model file whose backend input is not (H, W) with sides in [1, MAX_INPUT_SIDE]."""
+    if size is None:
+        return
+    try:
+        h, w = (int(v) for v in size)  # type: ignore[union-attr]
+        ok = 1 <= h <= MAX_INPUT_SIDE and 1 <= w <= MAX_INPUT_SIDE and all(float(v) == int(v) for v in size)
+    except (TypeError, ValueError, OverflowError):
+        ok = False
+    if not ok:
+        raise ModelError(
+            f"{str(path)!r}: backend input_size must be (H, W) with sides in [1, {MAX_INPUT_SIDE}], got {size!r}"
+        )
+
+
+def _model_defaults(inference: dict[str, Any], path: Path) -> dict[str, Any]:
+    """The model file's inference defaults that are DetectorOptions fields, checked on their own.
+
+    ``threads`` is dropped: the torch thread count is process-wide and belongs to the host
+    application, never to a file. Bad defaults are the file's fault (ModelError), not the
+    caller's.
+    """
+    known = set(DetectorOptions.field_names()) - {"threads"}
+    if "threads" in inference:
+        log.info("%s: ignoring the model file's threads=%r (only the caller sets torch threads)", path,
+                 inference["threads"])  # fmt: skip
+    defaults = {k: v for k, v in inference.items() if k in known}
+    if isinstance(defaults.get("categories"), list):
+        defaults["categories"] = tuple(defaults["categories"])
+    try:
+        DetectorOptions(**defaults)
+    except (InputError, TypeError) as exc:
+        raise ModelError(f"{str(path)!r}: bad inference defaults: {exc}") from None
+    return defaults
+
+
 def _image_box(det: Detection, K: F64, camera: Camera) -> F64:
     """(4,) float64 ``[u0, v0, u1, v1]``: bounds of the projected 3D box, in caller pixels.
 
@@ -663,6 +730,23 @@ def _is_k_like(x: Any) -> bool:
 def _repeat(x: Any) -> Iterable[Any]:
     while True:
         yield x
+
+
+def _pair_cameras(images: Iterable[Any], cameras: Any) -> Iterable[tuple[Any, Any]]:
+    """``(image, camera)`` pairs of :meth:`Detector.detect_many`; a camera count that differs is an error."""
+    if cameras is None or isinstance(cameras, (Camera, np.ndarray)) or _is_k_like(cameras):
+        for img in images:
+            yield img, cameras
+        return
+    if hasattr(images, "__len__") and hasattr(cameras, "__len__") and len(images) != len(cameras):  # type: ignore[arg-type]
+        raise InputError(f"cameras must have one camera per image ({len(images)}), got {len(cameras)}")  # type: ignore[arg-type]
+    cams = iter(cameras)
+    end = object()
+    for i, img in enumerate(images):
+        cam = next(cams, end)
+        if cam is end:
+            raise InputError(f"cameras must have one camera per image, got {i} cameras for more than {i} images")
+        yield img, cam
 
 
 _warned_guess = threading.Event()

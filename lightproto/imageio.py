@@ -17,6 +17,13 @@ What :func:`read_image` does with files that are not 8-bit RGB (documented once 
 - Floating-point files (HDR, PFM, float TIFF) are refused: mapping linear radiance to
   8 bits needs a tone curve, and choosing one would change the data's meaning.
 
+Decompression bombs: a PNG or JPEG whose header declares more than
+:data:`MAX_IMAGE_PIXELS` pixels is refused before anything is decoded, as Pillow's
+``MAX_IMAGE_PIXELS`` does (other formats are bounded by OpenCV's own
+``OPENCV_IO_MAX_IMAGE_PIXELS``, 2**30 by default). OpenCV's decoder log lines
+(``libpng error``, ``[ WARN:0@...] grfmt_png``) are silenced while decoding; the
+:class:`~lightproto.errors.InputError` says what is wrong instead.
+
 EXIF is read by a dependency-free parser of the TIFF structure inside a JPEG ``APP1``
 segment or a PNG ``eXIf`` chunk. HEIC/HEIF files are out of scope: OpenCV cannot decode
 them here and :func:`read_image` says so.
@@ -37,6 +44,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ._io import atomic_write_bytes
+from ._scoped import SharedSetting
 from .errors import InputError, as_image, check_range, describe
 from .types import Camera
 
@@ -48,6 +56,8 @@ __all__ = [
     "guess_camera",
     "DEFAULT_FOV_DEG",
     "FULL_FRAME_DIAGONAL_MM",
+    "MAX_IMAGE_PIXELS",
+    "check_pixel_limit",
 ]
 
 log = logging.getLogger(__name__)
@@ -65,6 +75,12 @@ FULL_FRAME_DIAGONAL_MM: float = math.hypot(36.0, 24.0)
 #: photos from the 4:3 sensor, which keeps the long-side field of view, hence the long
 #: side rather than the horizontal one (a portrait photo is 67.3 degrees tall).
 DEFAULT_FOV_DEG: float = 67.3
+
+#: Most pixels (width x height, from the PNG IHDR or JPEG SOF header) an image file may
+#: declare; larger ones are refused before decoding. Pillow's decompression-bomb error
+#: threshold (2 x its ``MAX_IMAGE_PIXELS`` of 89,478,485): about 537 MB as 8-bit RGB.
+#: Read at every call; set it to None to disable the check (trusted files only).
+MAX_IMAGE_PIXELS: int | None = 178_956_970
 
 # EXIF tags read by read_exif: tag -> (name, kind). IFD0 and the Exif sub-IFD share the
 # numbering space, so one table serves both.
@@ -142,6 +158,45 @@ def _sniff_format(data: bytes) -> str | None:
     return None
 
 
+def check_pixel_limit(data: bytes, source: str) -> None:
+    """Refuse an encoded PNG or JPEG whose header declares more than :data:`MAX_IMAGE_PIXELS` pixels.
+
+    Args:
+        data: the file's bytes (only the header is read).
+        source: what to call the file in the message.
+
+    Raises:
+        InputError: naming ``source``, the declared size and the limit.
+    """
+    limit = MAX_IMAGE_PIXELS
+    size = _stored_size(data)
+    if limit is not None and size is not None and size[0] * size[1] > limit:
+        raise InputError(
+            f"path must be an image of at most {limit} pixels (lightproto.imageio.MAX_IMAGE_PIXELS), got "
+            f"{str(source)!r} declaring {size[0]}x{size[1]} = {size[0] * size[1]} pixels (a decompression bomb?)"
+        )
+
+
+def _silence_opencv_log() -> Any:
+    old = cv2.utils.logging.getLogLevel()
+    cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)
+    return lambda: cv2.utils.logging.setLogLevel(old)
+
+
+# OpenCV's log level is process-wide: silenced while any decode runs, then restored exactly.
+_QUIET_OPENCV = SharedSetting(_silence_opencv_log)
+
+
+def decode_quietly(data: bytes, flags: int) -> NDArray[Any] | None:
+    """``cv2.imdecode`` without OpenCV's own log lines; None where it cannot decode (also if it raises)."""
+    with _QUIET_OPENCV:
+        try:
+            return cv2.imdecode(np.frombuffer(data, np.uint8), flags)
+        except cv2.error as exc:  # OpenCV raises for some malformed headers instead of returning None
+            log.debug("cv2.imdecode raised: %s", exc)
+            return None
+
+
 def _to_rgb8(img: NDArray[Any], p: Path) -> NDArray[np.uint8]:
     """Convert a decoded OpenCV array (BGR or gray, 8 or 16 bit) to H x W x 3 uint8 RGB."""
     if img.dtype == np.uint16:
@@ -178,7 +233,8 @@ def read_image(path: str | os.PathLike[str]) -> NDArray[np.uint8]:
 
     Raises:
         InputError: naming the path, if it is missing, a directory, unreadable, empty,
-            truncated, corrupt, not an image, HEIC, or a floating-point image.
+            truncated, corrupt, not an image, HEIC, a floating-point image, or a PNG/JPEG
+            declaring more than :data:`MAX_IMAGE_PIXELS` pixels.
     """
     p, data = _read_bytes(path)
     if not data:
@@ -188,11 +244,8 @@ def read_image(path: str | os.PathLike[str]) -> NDArray[np.uint8]:
         raise InputError(
             f"path must be an image OpenCV can decode, got HEIC/HEIF {str(p)!r}; convert it to JPEG or PNG"
         )
-    try:
-        img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_ANYDEPTH | cv2.IMREAD_ANYCOLOR)
-    except cv2.error as exc:  # OpenCV raises for some malformed headers instead of returning None
-        log.debug("cv2.imdecode raised on %s: %s", p, exc)
-        img = None
+    check_pixel_limit(data, str(p))
+    img = decode_quietly(data, cv2.IMREAD_ANYDEPTH | cv2.IMREAD_ANYCOLOR)
     if img is None or img.size == 0:
         what = f"a truncated or corrupt {fmt} file" if fmt else "not a known image format"
         raise InputError(

@@ -149,10 +149,13 @@ class Camera:
         Pixel centres map exactly: ``u' = (u + 0.5) * sx - 0.5`` with ``sx = width / self.width``.
 
         Raises:
-            InputError: if this camera has no image size.
+            InputError: if this camera has no image size, or ``width`` / ``height`` are not
+                positive integers.
         """
         if self.width is None or self.height is None:
             raise InputError("camera must have width and height to be resized, got None")
+        check_range("width", width, 1, None, integer=True)
+        check_range("height", height, 1, None, integer=True)
         sx, sy = width / self.width, height / self.height
         return Camera(
             self.fx * sx, self.fy * sy, (self.cx + 0.5) * sx - 0.5, (self.cy + 0.5) * sy - 0.5, int(width), int(height)

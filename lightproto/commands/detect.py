@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -22,8 +23,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     cam.add_argument("--fov", type=float, metavar="DEG", help="horizontal field of view in degrees")
     p.add_argument("--model", default="default", help="'default' or a model file path")
     p.add_argument("--solver", choices=("usac", "colmap"), default=None, help="pose solver (default: the model's)")
-    p.add_argument("--out", default=None, metavar="DIR", help="write <name>.json and <name>_overlay.png per image here")
-    p.add_argument("--json", default=None, metavar="FILE", help="write all records to one JSON file (a list)")
+    p.add_argument("--out", default=None, metavar="DIR",
+                   help="write <name>.json and <name>_overlay.png per image here (<name>: the file stem, made "
+                   "unique when two inputs share one, e.g. a.png and a.jpg -> a_png, a_jpg)")
+    p.add_argument("--json", default=None, metavar="FILE",
+                   help="write all records to one JSON file (a list); - writes them to stdout")
     p.add_argument("--threads", type=int, default=None, help="torch threads")
     add_option_argument(p)
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -36,13 +40,82 @@ def _collect(inputs: list[str]) -> list[Path]:
     for item in inputs:
         p = Path(item)
         if p.is_dir():
-            found = sorted(q for q in p.iterdir() if q.suffix.lower() in _IMAGE_SUFFIXES and q.is_file())
+            # hidden files are skipped: temporary files of interrupted writes (.x.1a2b3c4d.tmp.png), ._x.jpg
+            found = sorted(
+                q for q in p.iterdir()
+                if q.suffix.lower() in _IMAGE_SUFFIXES and q.is_file() and not q.name.startswith(".")
+            )
             if not found:
                 raise InputError(f"folder {item!r} holds no images ({', '.join(sorted(_IMAGE_SUFFIXES))})")
             out.extend(found)
         else:
             out.append(p)
     return out
+
+
+def output_names(paths: list[Path]) -> list[str]:
+    """Distinct output names for the inputs: the stem, made unique where stems collide.
+
+    Colliding stems get their extension (``a.png``, ``a.jpg`` -> ``a_png``, ``a_jpg``), then
+    their parent folders (``day1/IMG_1.png``, ``day2/IMG_1.png`` -> ``day1_IMG_1_png``,
+    ``day2_IMG_1_png``), then a counter; the comparison ignores case, for case-insensitive file
+    systems. The same file given twice gets one name per occurrence.
+
+    Example:
+        >>> output_names([Path("d1/a.png"), Path("d2/a.png"), Path("a.jpg"), Path("b.png")])
+        ['d1_a_png', 'd2_a_png', 'a_jpg', 'b']
+    """
+
+    def candidates(p: Path) -> list[str]:
+        parts = [q for q in p.resolve().parent.parts if q not in ("/", "\\")]
+        names = [p.stem, f"{p.stem}_{p.suffix.lstrip('.')}" if p.suffix else p.stem]
+        names += ["_".join([*parts[len(parts) - k :], names[1]]) for k in range(1, len(parts) + 1)]
+        return names
+
+    options = [candidates(p) for p in paths]
+    level = [0] * len(paths)
+    while True:
+        chosen = [opts[min(lv, len(opts) - 1)] for opts, lv in zip(options, level, strict=True)]
+        counts: dict[str, int] = {}
+        for c in chosen:
+            counts[c.lower()] = counts.get(c.lower(), 0) + 1
+        clashing = [i for i, c in enumerate(chosen) if counts[c.lower()] > 1 and level[i] < len(options[i]) - 1]
+        if not clashing:
+            break
+        for i in clashing:
+            level[i] += 1
+    seen: dict[str, int] = {}
+    out = []
+    for c in chosen:
+        n = seen.get(c.lower(), 0)
+        seen[c.lower()] = n + 1
+        out.append(c if n == 0 else f"{c}_{n + 1}")
+    return out
+
+
+def _check_outputs(json_path: str | None, out_dir: Path | None) -> None:
+    """Refuse unusable output paths before the batch runs, so no finished result is lost."""
+    from ..errors import InputError
+
+    if json_path is not None and json_path != "-":
+        p = Path(json_path)
+        if p.is_dir():
+            raise InputError(f"--json must be a file path, got {json_path!r} (a folder)")
+        parent = p.resolve().parent
+        if parent.exists() and not os.access(parent, os.W_OK | os.X_OK) and not p.is_char_device():
+            raise InputError(f"--json must be a writable path, got {json_path!r} (folder {str(parent)!r} is read-only)")
+        if p.exists() and not os.access(p, os.W_OK):
+            raise InputError(f"--json must be a writable path, got {json_path!r} (permission denied)")
+    if out_dir is not None:
+        if out_dir.exists() and not out_dir.is_dir():
+            raise InputError(f"--out must be a folder, got {str(out_dir)!r} (an existing file)")
+        try:
+            out_dir.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            msg = f"--out must be a folder that can be created, got {str(out_dir)!r} ({exc.strerror})"
+            raise InputError(msg) from None
+        if not os.access(out_dir, os.W_OK | os.X_OK):
+            raise InputError(f"--out must be a writable folder, got {str(out_dir)!r} (permission denied)")
 
 
 def _parse_camera(text: str):
@@ -60,7 +133,7 @@ def run(args: argparse.Namespace) -> int:
     """Detect in every image; exit 0 when all succeeded, 2 when any failed (others still run)."""
     from tqdm import tqdm
 
-    from .._io import atomic_write_text
+    from .._io import atomic_write_text, remove_stale_temporaries, write_text_output
     from ..detector import Detector, resolve_camera
     from ..errors import LightprotoError
     from ..imageio import read_image, write_image
@@ -68,12 +141,17 @@ def run(args: argparse.Namespace) -> int:
     from ..viz import draw_detections
 
     paths = _collect(args.inputs)
+    out_dir = Path(args.out) if args.out else None
+    _check_outputs(args.json, out_dir)
+    if out_dir is not None:
+        remove_stale_temporaries(out_dir)
+    names = output_names(paths)
     overrides = detector_overrides(args.options, args.threads, args.solver)
     detector = Detector.load(args.model, **overrides)
     fixed = _parse_camera(args.camera) if args.camera else None
-    out_dir = Path(args.out) if args.out else None
     records, failed = [], []
-    for path in tqdm(paths, disable=args.no_progress or len(paths) < 2, desc="detect", unit="img"):
+    progress = tqdm(paths, disable=args.no_progress or len(paths) < 2, desc="detect", unit="img")
+    for path, name in zip(progress, names, strict=True):
         try:
             rgb = read_image(path)
             h, w = rgb.shape[:2]
@@ -93,13 +171,23 @@ def run(args: argparse.Namespace) -> int:
             }
             records.append(record)
             if out_dir is not None:
-                atomic_write_text(out_dir / f"{path.stem}.json", json.dumps(record, indent=2))
-                write_image(out_dir / f"{path.stem}_overlay.png", draw_detections(rgb, dets, camera))
-        except LightprotoError as exc:
+                atomic_write_text(out_dir / f"{name}.json", json.dumps(record, indent=2))
+                write_image(out_dir / f"{name}_overlay.png", draw_detections(rgb, dets, camera))
+        except (LightprotoError, OSError) as exc:
             failed.append(str(path))
-            print(f"error: {path}: {exc}", file=sys.stderr)
+            reason = exc if isinstance(exc, LightprotoError) else f"cannot write the result ({exc.strerror or exc})"
+            print(f"error: {path}: {reason}", file=sys.stderr)
     if args.json:
-        atomic_write_text(args.json, json.dumps(records, indent=2))
+        try:
+            write_text_output(args.json, json.dumps(records, indent=2) + "\n")
+        except OSError as exc:  # the checks above passed but the write failed: keep the results on stdout
+            json.dump(records, sys.stdout, indent=2)
+            sys.stdout.write("\n")
+            print(f"error: --json {args.json}: {exc.strerror or exc}; the records were written to stdout instead",
+                  file=sys.stderr)  # fmt: skip
+            return 2
+        if args.json == "-":
+            return 2 if _report_failures(failed, paths) else 0
     if not args.json and out_dir is None:
         json.dump(records, sys.stdout, indent=2)
         sys.stdout.write("\n")
@@ -107,7 +195,10 @@ def run(args: argparse.Namespace) -> int:
         for r in records:
             names = ", ".join(f"{d['category']} {d['score']:.2f}" for d in r["detections"]) or "nothing"
             print(f"{r['image']}: {len(r['detections'])} detections: {names}")
+    return 2 if _report_failures(failed, paths) else 0
+
+
+def _report_failures(failed: list[str], paths: list[Path]) -> bool:
     if failed:
         print(f"error: {len(failed)} of {len(paths)} images failed: {', '.join(failed)}", file=sys.stderr)
-        return 2
-    return 0
+    return bool(failed)

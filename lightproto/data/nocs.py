@@ -450,12 +450,17 @@ def _names(x: Any, name: str, n: int) -> list[str]:
     return names
 
 
+#: Largest ``|R R^T - I|`` entry of a label rotation, on writing and on reading alike
+#: (float32 storage keeps about 1e-7; the field's labels are orthonormalised to far below this).
+_ROTATION_ATOL = 1e-3
+
+
 def _rotations(x: Any, n: int) -> F64:
     R = _float_array(x, "rotations", (n, 3, 3))
     if n:
         err = np.abs(R @ R.transpose(0, 2, 1) - np.eye(3)).max(axis=(1, 2))
         det = np.linalg.det(R)
-        bad = np.flatnonzero((err > 1e-4) | (det < 0))
+        bad = np.flatnonzero((err > _ROTATION_ATOL) | (det < 0))
         if bad.size:
             raise InputError(
                 f"rotations must be (N, 3, 3) rotation matrices (orthonormal, det +1), got instance {int(bad[0])} "
@@ -626,11 +631,19 @@ def write_sample(
 
 
 def _imread(path: Path, flags: int) -> NDArray[Any]:
-    import cv2
+    """Decode a dataset image, refusing one whose header declares more than MAX_IMAGE_PIXELS pixels."""
+    from ..imageio import check_pixel_limit, decode_quietly
 
     if not path.is_file():
         raise DataError(f"{path}: file not found")
-    img = cv2.imread(str(path), flags)
+    try:
+        data = path.read_bytes()
+        check_pixel_limit(data, str(path))
+    except OSError as e:
+        raise DataError(f"{path}: cannot read ({e.strerror or e})") from None
+    except InputError as e:
+        raise DataError(f"{path}: {e}") from None
+    img = decode_quietly(data, flags)
     if img is None:
         raise DataError(f"{path}: cannot decode the image (corrupt or not a PNG)")
     return img
@@ -689,7 +702,7 @@ def _read_meta(path: Path) -> dict[int, int]:
 def _label_array(label: dict[str, Any], key: str, shape: tuple[int, ...], path: Path, dtype: Any) -> NDArray[Any]:
     try:
         a = np.asarray(label[key], dtype=dtype)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):  # OverflowError: an int such as 10**400
         raise DataError(f"{path}: key '{key}' must be numeric, got {describe(label[key])}") from None
     if a.size == int(np.prod(shape)) and a.shape != shape:
         a = a.reshape(shape)  # e.g. scales stored as (N, 1), or an empty list
@@ -703,7 +716,18 @@ def _label_array(label: dict[str, Any], key: str, shape: tuple[int, ...], path: 
 def _model_names(v: Any, n: int, path: Path) -> tuple[str, ...]:
     if isinstance(v, (str, bytes)) or not isinstance(v, (list, tuple, np.ndarray)) or len(v) != n:
         raise DataError(f"{path}: key 'model_list' must be a list of {n} names, got {describe(v)}")
+    bad = [describe(x) for x in v if not isinstance(x, (str, bytes))]
+    if bad:
+        raise DataError(f"{path}: key 'model_list' must hold names (str), got {bad[0]}")
     return tuple(x.decode("utf-8", "replace") if isinstance(x, bytes) else str(x) for x in v)
+
+
+def _as_written(check: Any, path: Path, *args: Any, **kwargs: Any) -> Any:
+    """Run one of :func:`write_sample`'s checks on read data; its InputError becomes a DataError naming the file."""
+    try:
+        return check(*args, **kwargs)
+    except InputError as e:
+        raise DataError(f"{path}: {e}") from None
 
 
 def _read_label(path: Path) -> dict[str, Any]:
@@ -732,10 +756,15 @@ def _read_label(path: Path) -> dict[str, Any]:
         "category_ids": cls.astype(np.int64) - 1,
         "instance_ids": inst.astype(np.int64),
         "model_names": _model_names(label["model_list"], n, path),
-        "rotations": _label_array(label, "rotations", (n, 3, 3), path, np.float64),
+        # validated as write_sample validates them: rotation matrices, positive scales and sizes
+        "rotations": _as_written(_rotations, path, _label_array(label, "rotations", (n, 3, 3), path, np.float64), n),
         "translations": _label_array(label, "translations", (n, 3), path, np.float64),
-        "scales": _label_array(label, "scales", (n,), path, np.float64),
-        "sizes": _label_array(label, "size", (n, 3), path, np.float64),
+        "scales": _as_written(
+            _float_array, path, _label_array(label, "scales", (n,), path, np.float64), "scales", (n,), positive=True
+        ),
+        "sizes": _as_written(
+            _float_array, path, _label_array(label, "size", (n, 3), path, np.float64), "sizes", (n, 3), positive=True
+        ),
     }
     if "handle_visibility" in label:
         out["handle_visible"] = _label_array(label, "handle_visibility", (n,), path, np.float64) != 0

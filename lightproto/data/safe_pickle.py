@@ -16,6 +16,26 @@ Any other global raises :class:`~lightproto.errors.DataError` naming the file an
 refused ``module.name``, before anything is called. Globals are mapped to fixed objects
 from a table: no module is imported on behalf of a file.
 
+The admitted globals can still be asked to build huge objects from a few bytes
+(``bytearray(2**31)``, ``list(range(10**8))``, an ``ndarray`` with zero strides, a memo
+index of 2**31, a list nested a million deep). So the data is bounded as well, and a
+pickle over any of these limits is refused with a ``DataError`` before the object is
+built (or, for what only the finished object shows, before it is returned):
+
+- :data:`MAX_PICKLE_BYTES`: the size of the pickle;
+- :data:`MAX_ARRAY_BYTES` / :data:`MAX_ARRAY_ELEMENTS`: one array's logical size (elements
+  times item size, whatever its strides) and element count; also the size a
+  ``bytes``/``bytearray`` constructor may be asked for;
+- :data:`MAX_TOTAL_ARRAY_BYTES`: all arrays of the pickle together, each occurrence counted;
+- :data:`MAX_ITEMS`: the objects of the result counted as a tree (shared references count
+  each time they appear, as a consumer that walks the result would see them), and the
+  length a container constructor may be asked for;
+- :data:`MAX_DEPTH`: the nesting depth of containers (a self-containing one is refused).
+
+Before unpickling, the opcode stream is checked (:func:`pickletools.genops`): memo
+indices must be those a pickler writes (0, 1, 2, ... in order), and the extension
+registry opcodes (``EXT1/2/4``) are refused.
+
 :func:`dumps_compat` writes pickles the field's tools (Python 3, numpy 1.x or 2.x) can
 read: protocol 3 with numpy's globals under their numpy 1 names.
 """
@@ -36,7 +56,27 @@ import numpy as np
 
 from ..errors import DataError
 
-__all__ = ["safe_load_pickle", "safe_loads", "dumps_compat", "ALLOWED_GLOBALS"]
+__all__ = [
+    "safe_load_pickle", "safe_loads", "dumps_compat", "ALLOWED_GLOBALS", "MAX_PICKLE_BYTES", "MAX_ARRAY_BYTES",
+    "MAX_ARRAY_ELEMENTS", "MAX_TOTAL_ARRAY_BYTES", "MAX_ITEMS", "MAX_DEPTH",
+]  # fmt: skip
+
+#: Largest pickle accepted, in bytes (a NOCS label is a few KB, a results list a few MB).
+MAX_PICKLE_BYTES = 512 * 2**20
+#: Largest logical size of one array (elements x item size), and of a bytes/bytearray built by a call.
+MAX_ARRAY_BYTES = 512 * 2**20
+#: Most elements of one array.
+MAX_ARRAY_ELEMENTS = 2**27
+#: Largest logical size of all arrays of one pickle together.
+MAX_TOTAL_ARRAY_BYTES = 2 * 2**30
+#: Most objects in the result, counted as a tree; also the longest container a call may build.
+MAX_ITEMS = 10_000_000
+#: Deepest nesting of containers (lists, tuples, dicts, sets, object arrays).
+MAX_DEPTH = 32
+
+
+class _Refused(pickle.UnpicklingError):
+    """A bound of the module docstring was exceeded (reported as 'refused', not 'malformed')."""
 
 
 def _latin1_encode(text: str, encoding: str = "utf-8") -> bytes:
@@ -46,23 +86,142 @@ def _latin1_encode(text: str, encoding: str = "utf-8") -> bytes:
     return text.encode("latin-1")
 
 
+def _check_count(what: str, n: int, limit: int) -> None:
+    """Refuse ``n`` above ``limit``; ``what`` reads as 'a list of length', 'an array of bytes'."""
+    if n > limit:
+        raise _Refused(f"{what} {n} exceeds the limit of {limit}")
+
+
+class _NdarrayClass:
+    """Stands for ``numpy.ndarray`` in a pickle: usable only as ``_reconstruct``'s class.
+
+    Calling ``numpy.ndarray(shape, dtype, buffer, offset, strides)`` from a pickle would
+    build views with any strides (a 1-byte buffer seen as 10**9 elements); numpy's own
+    pickles never call it.
+    """
+
+    def __call__(self, *args: Any, **kwargs: Any) -> Any:
+        raise _Refused("numpy.ndarray may only be rebuilt through numpy's _reconstruct, not called")
+
+
+_NDARRAY = _NdarrayClass()
+
+
+def _array_elements(shape: Any) -> int:
+    dims = (shape,) if isinstance(shape, int) else tuple(shape)
+    n = 1
+    for d in dims:
+        n *= max(int(d), 0)
+    return n
+
+
 def _numpy_helpers() -> dict[tuple[str, str], Any]:
     mu = np._core.multiarray  # type: ignore[attr-defined]
     nu = np._core.numeric  # type: ignore[attr-defined]
-    table: dict[tuple[str, str], Any] = {("numpy", "ndarray"): np.ndarray, ("numpy", "dtype"): np.dtype}
+
+    def reconstruct(cls: Any, shape: Any, dtype: Any) -> Any:
+        if cls is not _NDARRAY:
+            raise _Refused(f"_reconstruct is admitted only for numpy.ndarray, got {type(cls).__name__}")
+        _check_count("an array of elements", _array_elements(shape), MAX_ARRAY_ELEMENTS)
+        return mu._reconstruct(np.ndarray, shape, dtype)
+
+    def frombuffer(buf: Any, dtype: Any, shape: Any, order: Any) -> Any:
+        _check_count("an array of elements", _array_elements(shape), MAX_ARRAY_ELEMENTS)
+        return nu._frombuffer(buf, dtype, shape, order)
+
+    table: dict[tuple[str, str], Any] = {("numpy", "ndarray"): _NDARRAY, ("numpy", "dtype"): np.dtype}
     for pkg in ("numpy.core", "numpy._core"):
-        table[(f"{pkg}.multiarray", "_reconstruct")] = mu._reconstruct
+        table[(f"{pkg}.multiarray", "_reconstruct")] = reconstruct
         table[(f"{pkg}.multiarray", "scalar")] = mu.scalar
-        table[(f"{pkg}.numeric", "_frombuffer")] = nu._frombuffer
+        table[(f"{pkg}.numeric", "_frombuffer")] = frombuffer
     return table
+
+
+def _bounded_container(kind: type) -> Any:
+    """``kind(iterable)`` with the iterable's length checked against MAX_ITEMS first."""
+
+    def build(*args: Any, **kwargs: Any) -> Any:
+        for a in (*args, *kwargs.values()):
+            try:
+                n = len(a)
+            except TypeError:
+                continue
+            except OverflowError:  # len(range(10**30))
+                n = MAX_ITEMS + 1
+            _check_count(f"a {kind.__name__} of length", n, MAX_ITEMS)
+        return kind(*args, **kwargs)
+
+    build.__name__ = build.__qualname__ = kind.__name__
+    return build
+
+
+def _bounded_bytes(kind: type) -> Any:
+    """``bytes(n)`` / ``bytearray(n)`` with an integer size checked against MAX_ARRAY_BYTES."""
+
+    def build(*args: Any) -> Any:
+        if args and isinstance(args[0], int):
+            _check_count(f"a {kind.__name__} of size", args[0], MAX_ARRAY_BYTES)
+        elif args and not isinstance(args[0], (str, bytes, bytearray)):
+            _check_count(f"a {kind.__name__} of length", len(args[0]), MAX_ARRAY_BYTES)
+        return kind(*args)
+
+    build.__name__ = build.__qualname__ = kind.__name__
+    return build
 
 
 def _builtin_types() -> dict[tuple[str, str], Any]:
-    kinds = (list, tuple, dict, set, frozenset, int, float, complex, str, bytes, bytearray, bool, slice, range)
+    kinds = (int, float, complex, str, bool, slice, range)
     table: dict[tuple[str, str], Any] = {("builtins", t.__name__): t for t in kinds}
-    table[("collections", "OrderedDict")] = collections.OrderedDict
+    for t in (list, tuple, dict, set, frozenset):
+        table[("builtins", t.__name__)] = _bounded_container(t)
+    for t in (bytes, bytearray):
+        table[("builtins", t.__name__)] = _bounded_bytes(t)
+    table[("collections", "OrderedDict")] = _bounded_container(collections.OrderedDict)
     table[("_codecs", "encode")] = _latin1_encode
     return table
+
+
+def _check_opcodes(data: bytes) -> None:
+    """Refuse memo indices a pickler never writes and the extension-registry opcodes."""
+    puts = 0
+    for op, arg, _ in pickletools.genops(data):
+        if op.name in ("PUT", "BINPUT", "LONG_BINPUT"):
+            if int(arg) > puts:
+                raise _Refused(f"memo index {arg} out of sequence (expected at most {puts})")
+            puts = max(puts, int(arg) + 1)
+        elif op.name == "MEMOIZE":
+            puts += 1
+        elif op.name in ("EXT1", "EXT2", "EXT4"):
+            raise _Refused(f"opcode {op.name} (the copyreg extension registry)")
+
+
+def _check_result(obj: Any) -> None:
+    """Walk the result as a tree (iteratively) and enforce MAX_ITEMS, MAX_DEPTH and the array limits."""
+    items, total_bytes = 0, 0
+    stack: list[tuple[Any, int]] = [(obj, 0)]
+    while stack:
+        x, depth = stack.pop()
+        items += 1
+        if items > MAX_ITEMS:
+            raise _Refused(f"the result holds more than {MAX_ITEMS} objects (counted as a tree)")
+        if isinstance(x, np.ndarray):
+            _check_count("an array of elements", x.size, MAX_ARRAY_ELEMENTS)
+            nbytes = x.size * max(x.itemsize, 1)
+            _check_count("an array of bytes", nbytes, MAX_ARRAY_BYTES)
+            total_bytes += nbytes
+            _check_count("arrays of total bytes", total_bytes, MAX_TOTAL_ARRAY_BYTES)
+            if not x.dtype.hasobject:
+                continue
+            children: Any = x.reshape(-1).tolist()
+        elif isinstance(x, dict):
+            children = [*x.keys(), *x.values()]
+        elif isinstance(x, (list, tuple, set, frozenset)):
+            children = x
+        else:
+            continue
+        if depth + 1 > MAX_DEPTH:
+            raise _Refused(f"containers nested deeper than {MAX_DEPTH}")
+        stack.extend((c, depth + 1) for c in children)
 
 
 #: ``(module, name) -> object`` that a dataset pickle may reference; everything else is refused.
@@ -116,10 +275,18 @@ def safe_loads(data: bytes, source: str) -> object:
     """
     if not isinstance(data, (bytes, bytearray, memoryview)):
         raise DataError(f"{source}: pickle data must be bytes, got {type(data).__name__}")
+    if len(data) > MAX_PICKLE_BYTES:
+        raise DataError(f"{source}: refused pickle of {len(data)} bytes (the limit is {MAX_PICKLE_BYTES})")
+    data = bytes(data)
     try:
-        return _RestrictedUnpickler(io.BytesIO(bytes(data)), source).load()
+        _check_opcodes(data)
+        obj = _RestrictedUnpickler(io.BytesIO(data), source).load()
+        _check_result(obj)
+        return obj
     except DataError:
         raise
+    except _Refused as e:
+        raise DataError(f"{source}: refused pickle: {e}") from None
     except (pickle.UnpicklingError, EOFError, ValueError, TypeError, AttributeError, IndexError, KeyError,
             MemoryError, OverflowError, UnicodeDecodeError, RecursionError) as e:  # fmt: skip
         raise DataError(f"{source}: malformed pickle ({type(e).__name__}: {e})") from None
@@ -141,6 +308,9 @@ def safe_load_pickle(path: str | os.PathLike[str]) -> object:
     """
     p = Path(path)
     try:
+        size = p.stat().st_size
+        if size > MAX_PICKLE_BYTES:
+            raise DataError(f"{p}: refused pickle of {size} bytes (the limit is {MAX_PICKLE_BYTES})")
         data = p.read_bytes()
     except FileNotFoundError:
         raise DataError(f"{p}: file not found") from None

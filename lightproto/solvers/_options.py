@@ -13,7 +13,12 @@ from typing import Any, NamedTuple
 
 from ..errors import InputError, check_range, describe
 
-__all__ = ["Interval", "validate_options"]
+__all__ = ["Interval", "validate_options", "C_INT_MAX"]
+
+#: Largest value of a C ``int``: the type OpenCV, pycolmap and scipy take for counts,
+#: iterations and seeds. Integer fields without an upper bound are capped here, so an
+#: option such as ``max_iters=1e12`` is refused up front instead of failing in every call.
+C_INT_MAX = 2**31 - 1
 
 
 class Interval(NamedTuple):
@@ -35,6 +40,8 @@ def validate_options(
 ) -> None:
     """Check every listed field of a frozen options dataclass; coerce integers to int.
 
+    Integer fields whose interval has no upper bound are bounded by :data:`C_INT_MAX`.
+
     Raises:
         InputError: naming the first field that is out of its bounds, not a bool, or
             not one of its choices.
@@ -43,7 +50,8 @@ def validate_options(
         v = getattr(obj, name)
         if v is None and b.optional:
             continue
-        check_range(name, v, b.low, b.high, b.low_open, b.high_open, b.integer)
+        high = C_INT_MAX if b.integer and b.high is None else b.high
+        check_range(name, v, b.low, high, b.low_open, b.high_open, b.integer)
         object.__setattr__(obj, name, int(v) if b.integer else float(v))
     for name in flags:
         v = getattr(obj, name)

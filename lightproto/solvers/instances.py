@@ -66,10 +66,10 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
-from ..errors import InputError, as_K, check_range
+from ..errors import InputError, check_range
 from ..types import F64, PoseHypothesis
-from ._options import Interval, validate_options
-from .pose import PoseSolver, UsacSolver, _check_pair, _errors, _lm, _spread_ok, one_blas_thread
+from ._options import C_INT_MAX, Interval, validate_options
+from .pose import PoseSolver, UsacSolver, _check_pair, _errors, _lm, _solver_K, _spread_ok, one_blas_thread
 
 __all__ = [
     "ExtractOptions",
@@ -424,8 +424,8 @@ def _check_extract_args(solver: Any, min_points: Any, max_instances: Any, option
         raise InputError(
             f"solver must implement PoseSolver (threshold, estimate, residuals), got {type(solver).__name__}"
         )
-    check_range("min_points", min_points, 4, None, integer=True)
-    check_range("max_instances", max_instances, 1, None, integer=True)
+    check_range("min_points", min_points, 4, C_INT_MAX, integer=True)
+    check_range("max_instances", max_instances, 1, C_INT_MAX, integer=True)
     if options is None:
         return ExtractOptions()
     if not isinstance(options, ExtractOptions):
@@ -632,7 +632,7 @@ def extract_instances_with_stats(
         (2, 2)
     """
     p2, p3 = _check_pair(points2d, points3d)
-    k = as_K(K)
+    k = _solver_K(K)
     solver = UsacSolver() if solver is None else solver
     o = _check_extract_args(solver, min_points, max_instances, options)
     n = len(p2)

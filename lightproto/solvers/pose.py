@@ -30,6 +30,7 @@ import threadpoolctl
 from numpy.typing import ArrayLike, NDArray
 from threadpoolctl import threadpool_limits
 
+from .._scoped import SharedSetting
 from ..errors import InputError, as_K, as_points, as_rotation
 from ..types import F64, PoseHypothesis
 from ._options import Interval, validate_options
@@ -51,22 +52,36 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 
+def _limit_blas_to_one() -> Any:
+    """Set every loaded BLAS to one thread; returns the function that restores the found limits."""
+    cached = getattr(threadpoolctl, "get_cached_controller", None)
+    if cached is None:
+        limiter = threadpool_limits(limits=1, user_api="blas")
+    else:
+        limiter = cached().limit(limits=1, user_api="blas")
+    return limiter.restore_original_limits
+
+
+_ONE_BLAS_THREAD = SharedSetting(_limit_blas_to_one)
+
+
 def one_blas_thread() -> AbstractContextManager[Any]:
     """A context that runs numpy / scipy linear algebra on one BLAS thread, restoring it after.
 
     The solvers do many small decompositions (SVDs of 2000 x 8 Jacobians, 3 x 3 spreads);
     multi-threaded OpenBLAS makes each of them up to 100x slower on a busy machine
-    (measured here: 47 ms against 0.36 ms for a 2003 x 8 SVD). The limit applies when the
-    context is created and is undone when it exits.
+    (measured here: 47 ms against 0.36 ms for a 2003 x 8 SVD).
+
+    The BLAS thread count is process-wide, so the limit is shared by all threads: the
+    first context to enter saves the caller's limits and sets one thread, the last one to
+    exit restores the saved limits exactly (:class:`lightproto._scoped.SharedSetting`);
+    concurrent detector calls leave the host's setting as they found it.
 
     It uses threadpoolctl's own cached list of loaded libraries where threadpoolctl has one
     (``get_cached_controller``; it re-scans when new modules are imported): a fresh scan
     per call cost 0.5-2 ms, which the detector paid several times per instance.
     """
-    cached = getattr(threadpoolctl, "get_cached_controller", None)
-    if cached is None:
-        return threadpool_limits(limits=1, user_api="blas")
-    return cached().limit(limits=1, user_api="blas")
+    return _ONE_BLAS_THREAD
 
 
 _SEED_BOUNDS = Interval(0, 2**31 - 1, integer=True, optional=True)
@@ -192,12 +207,34 @@ def _errors(points2d: F64, points3d: F64, K: F64, R: F64, t: F64) -> F64:
     return err
 
 
+#: Largest accepted coordinate magnitude of ``points2d`` (px) and ``points3d``: far beyond
+#: any image or prototype, and small enough that squared distances (k-NN, DBSCAN, the
+#: residuals) stay finite in float64. Larger finite values are refused with InputError.
+MAX_COORDINATE = 1e8
+
+
 def _check_pair(points2d: ArrayLike, points3d: ArrayLike) -> tuple[F64, F64]:
     p2 = as_points(points2d, "points2d", 2)
     p3 = as_points(points3d, "points3d", 3)
     if p3.shape[0] != p2.shape[0]:
         raise InputError(f"points3d must have as many rows as points2d ({p2.shape[0]}), got {p3.shape[0]}")
+    for name, a in (("points2d", p2), ("points3d", p3)):
+        if a.size and np.abs(a).max() > MAX_COORDINATE:
+            raise InputError(f"{name} must lie within +-{MAX_COORDINATE:g}, got a value of {np.abs(a).max():.3g}")
     return p2, p3
+
+
+def _solver_K(K: Any) -> F64:
+    """:func:`~lightproto.errors.as_K` for the PnP solvers, which model no skew.
+
+    OpenCV's PnP and pycolmap's pinhole camera have no skew parameter: a skewed K gave
+    rotation errors (usac) or silently nothing (colmap), so it is refused as the
+    :class:`~lightproto.Detector` refuses it.
+    """
+    k = as_K(K)
+    if k[0, 1] != 0:
+        raise InputError(f"K must have zero skew (the PnP solvers model none), got K[0, 1] = {k[0, 1]}")
+    return k
 
 
 def reprojection_errors(
@@ -349,7 +386,7 @@ def polish_pose(
         (array([0., 0., 3.]), 50)
     """
     p2, p3 = _check_pair(points2d, points3d)
-    k = as_K(K)
+    k = _solver_K(K)
     R = as_rotation(rotation)
     t = np.asarray(translation, dtype=np.float64).reshape(3)
     out = _polish(p2, p3, k, R, t, float(threshold), int(rounds), int(min_inliers))
@@ -400,7 +437,7 @@ class _WrappedSolver:
     def estimate(self, points2d: ArrayLike, points3d: ArrayLike, K: Any) -> PoseHypothesis | None:
         """One robust pose of all points, or None (see the class docstring for the gates)."""
         p2, p3 = _check_pair(points2d, points3d)
-        k = as_K(K)
+        k = _solver_K(K)
         o = self.options
         n = p2.shape[0]
         if n < o.min_inliers:

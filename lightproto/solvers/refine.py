@@ -40,10 +40,10 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import least_squares
 
-from ..errors import InputError, as_K, as_rotation
+from ..errors import InputError, as_rotation
 from ..types import F64
 from ._options import Interval, validate_options
-from .pose import _check_pair, _errors, one_blas_thread
+from .pose import _check_pair, _errors, _solver_K, one_blas_thread
 
 __all__ = ["RefineOptions", "Refined9D", "refine_9d"]
 
@@ -276,7 +276,7 @@ def refine_9d(
         False
     """
     p2, p3 = _check_pair(points2d, points3d)
-    k = as_K(K)
+    k = _solver_K(K)
     R0 = as_rotation(rotation)
     t0 = np.asarray(translation, dtype=np.float64).reshape(3)
     if not np.all(np.isfinite(t0)):
