@@ -1,12 +1,22 @@
 """Process-wide settings that lightproto changes only while one of its calls runs.
 
 Some settings lightproto needs exist only once per process: the BLAS thread count
-(threadpoolctl) and OpenCV's log level. A plain "save, set, restore" context is wrong
-as soon as two threads use it: the second saves the value the first one set, and the
-last one out restores *that*, so the host application is left with lightproto's value
-for good. :class:`SharedSetting` counts the callers inside instead: the first one in
-saves the host's value and applies lightproto's, the last one out restores the saved
-value exactly.
+(threadpoolctl) and OpenCV's log level. A plain "save, set, restore" context is wrong as
+soon as two threads use it: the second one saves the value the first one set, and if it
+leaves last it restores *that*, so the host application keeps lightproto's value for
+good. :class:`SharedSetting` keeps one saved value for all threads instead:
+
+- the first caller to enter while the setting is not in force saves the host's value and
+  applies lightproto's; it *owns* the change;
+- callers entering while it is in force change nothing;
+- the owner restores the saved value when its outermost context exits, even if other
+  callers are still inside (they then run with the host's value, which costs speed, never
+  correctness); the next caller to enter applies it again.
+
+The owner restores in its own thread on purpose: some BLAS builds ignore a thread-count
+change made from a worker thread (observed with scipy-openblas:
+``openblas_set_num_threads`` from a thread other than the main one is a no-op), so
+handing the restore to whichever thread leaves last could leave the limit in force.
 """
 
 from __future__ import annotations
@@ -18,11 +28,13 @@ __all__ = ["SharedSetting"]
 
 
 class SharedSetting:
-    """A reference-counted process-wide setting (see the module docstring).
+    """A process-wide setting applied while any caller is inside (see the module docstring).
+
+    Use the instance itself as a context manager; it is reentrant and thread-safe.
 
     Args:
         apply: changes the setting and returns a function that restores the value it
-            found; called by the first caller that enters.
+            found.
 
     Example:
         >>> state = {"level": 3}
@@ -41,18 +53,21 @@ class SharedSetting:
     def __init__(self, apply: Callable[[], Callable[[], object]]) -> None:
         self._apply = apply
         self._lock = threading.Lock()
-        self._users = 0
+        self._depth = threading.local()  # nesting of this thread's contexts
+        self._owner: int | None = None  # the thread that applied the setting now in force
         self._restore: Callable[[], object] | None = None
 
     def __enter__(self) -> None:
         with self._lock:
-            if self._users == 0:
+            self._depth.n = getattr(self._depth, "n", 0) + 1
+            if self._owner is None:
                 self._restore = self._apply()
-            self._users += 1
+                self._owner = threading.get_ident()
 
     def __exit__(self, *exc: object) -> None:
         with self._lock:
-            self._users -= 1
-            if self._users == 0 and self._restore is not None:
-                restore, self._restore = self._restore, None
-                restore()
+            self._depth.n -= 1
+            if self._depth.n == 0 and self._owner == threading.get_ident():
+                restore, self._restore, self._owner = self._restore, None, None
+                if restore is not None:
+                    restore()

@@ -67,13 +67,14 @@ def output_names(paths: list[Path]) -> list[str]:
     """
 
     def candidates(p: Path) -> list[str]:
-        parts = [q for q in p.resolve().parent.parts if q not in ("/", "\\")]
+        parts = [q for q in p.parent.parts if q not in ("/", "\\")]
         names = [p.stem, f"{p.stem}_{p.suffix.lstrip('.')}" if p.suffix else p.stem]
         names += ["_".join([*parts[len(parts) - k :], names[1]]) for k in range(1, len(parts) + 1)]
         return names
 
-    options = [candidates(p) for p in paths]
-    level = [0] * len(paths)
+    files = list(dict.fromkeys(p.resolve() for p in paths))  # distinct files, in order
+    options = [candidates(p) for p in files]
+    level = [0] * len(files)
     while True:
         chosen = [opts[min(lv, len(opts) - 1)] for opts, lv in zip(options, level, strict=True)]
         counts: dict[str, int] = {}
@@ -84,12 +85,20 @@ def output_names(paths: list[Path]) -> list[str]:
             break
         for i in clashing:
             level[i] += 1
-    seen: dict[str, int] = {}
+    name_of = dict(zip(files, chosen, strict=True))
+    taken = {c.lower() for c in chosen}
+    seen: set[Path] = set()
     out = []
-    for c in chosen:
-        n = seen.get(c.lower(), 0)
-        seen[c.lower()] = n + 1
-        out.append(c if n == 0 else f"{c}_{n + 1}")
+    for p in paths:
+        name = name_of[p.resolve()]
+        if p.resolve() in seen:  # the same file again, or a clash no folder name resolves: count up
+            k = 2
+            while f"{name}_{k}".lower() in taken:
+                k += 1
+            name = f"{name}_{k}"
+            taken.add(name.lower())
+        seen.add(p.resolve())
+        out.append(name)
     return out
 
 
@@ -102,6 +111,8 @@ def _check_outputs(json_path: str | None, out_dir: Path | None) -> None:
         if p.is_dir():
             raise InputError(f"--json must be a file path, got {json_path!r} (a folder)")
         parent = p.resolve().parent
+        if parent.exists() and not parent.is_dir():
+            raise InputError(f"--json must be a writable path, got {json_path!r} ({str(parent)!r} is a file)")
         if parent.exists() and not os.access(parent, os.W_OK | os.X_OK) and not p.is_char_device():
             raise InputError(f"--json must be a writable path, got {json_path!r} (folder {str(parent)!r} is read-only)")
         if p.exists() and not os.access(p, os.W_OK):

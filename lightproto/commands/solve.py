@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -36,7 +37,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--min-points", type=int, default=32, help="least inliers of an instance (default 32)")
     parser.add_argument("--max-instances", type=int, default=10, help="most instances (default 10)")
     parser.add_argument("--no-refine", action="store_true", help="skip the 9D refinement")
-    parser.add_argument("--json", type=Path, default=None, metavar="OUT", help="write the instances as JSON here")
+    parser.add_argument("--json", type=Path, default=None, metavar="OUT",
+                        help="write the instances as JSON here (- for stdout)")
 
 
 def load_correspondences(path: Path) -> dict[str, Any]:
@@ -105,16 +107,21 @@ def solve(data: dict[str, Any], args: argparse.Namespace) -> list[dict[str, Any]
 
 def run(args: argparse.Namespace) -> int:
     """Run ``lightproto solve``; prints one line per instance."""
-    from .._io import atomic_write_text
+    from .._io import write_text_output
 
     data = load_correspondences(args.file)
     records = solve(data, args)
-    print(f"{len(records)} instance(s) in {args.file.name} ({len(data['points2d'])} correspondences, {args.solver})")
+    to_stdout = args.json is not None and str(args.json) == "-"
+    summary = sys.stderr if to_stdout else sys.stdout  # stdout carries only the JSON then
+    n = len(data["points2d"])
+    print(f"{len(records)} instance(s) in {args.file.name} ({n} correspondences, {args.solver})", file=summary)
     for i, r in enumerate(records):
         t = ", ".join(f"{v:.3f}" for v in r["translation"])
         d = ", ".join(f"{v:.3f}" for v in r["deformation"])
-        print(f"  {i}: inliers {r['num_inliers']:5d}  t = ({t})  deformation = ({d})  refined={r['refined']}")
+        print(f"  {i}: inliers {r['num_inliers']:5d}  t = ({t})  deformation = ({d})  refined={r['refined']}",
+              file=summary)  # fmt: skip
     if args.json is not None:
-        atomic_write_text(args.json, json.dumps(records, indent=2) + "\n")
-        print(f"wrote {args.json}")
+        write_text_output(args.json, json.dumps(records, indent=2) + "\n")
+        if not to_stdout:
+            print(f"wrote {args.json}")
     return 0

@@ -72,10 +72,10 @@ def one_blas_thread() -> AbstractContextManager[Any]:
     multi-threaded OpenBLAS makes each of them up to 100x slower on a busy machine
     (measured here: 47 ms against 0.36 ms for a 2003 x 8 SVD).
 
-    The BLAS thread count is process-wide, so the limit is shared by all threads: the
-    first context to enter saves the caller's limits and sets one thread, the last one to
-    exit restores the saved limits exactly (:class:`lightproto._scoped.SharedSetting`);
-    concurrent detector calls leave the host's setting as they found it.
+    The BLAS thread count is process-wide, so the limit is shared by all threads
+    (:class:`lightproto._scoped.SharedSetting`): the first context to enter saves the
+    caller's limits and sets one thread, and restores exactly the saved limits when it
+    exits; concurrent detector calls leave the host's setting as they found it.
 
     It uses threadpoolctl's own cached list of loaded libraries where threadpoolctl has one
     (``get_cached_controller``; it re-scans when new modules are imported): a fresh scan
