@@ -302,6 +302,9 @@ class Detector:
         if bad:
             raise InputError(f"overrides must be DetectorOptions fields {sorted(known)}, got unknown {bad}")
         defaults = _model_defaults(mf.inference, path)
+        unknown = [c for c in defaults.get("categories") or () if c not in bank.categories]
+        if unknown and "categories" not in overrides:
+            raise ModelError(f"{str(path)!r}: inference categories {unknown} are not among {list(bank.categories)}")
         opts = {**defaults, **overrides}
         if solver is not None:
             opts["solver"] = solver

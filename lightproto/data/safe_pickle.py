@@ -81,7 +81,11 @@ class _Refused(pickle.UnpicklingError):
 
 def _latin1_encode(text: str, encoding: str = "utf-8") -> bytes:
     """``_codecs.encode`` as protocol-2 pickles use it for bytes; only latin-1 is accepted."""
-    if not isinstance(text, str) or codecs.lookup(encoding).name != "iso8859-1":
+    try:
+        name = codecs.lookup(encoding).name if isinstance(encoding, str) else None
+    except LookupError:
+        name = None
+    if not isinstance(text, str) or name != "iso8859-1":
         raise pickle.UnpicklingError(f"_codecs.encode is admitted only as (str, 'latin1'), got encoding {encoding!r}")
     return text.encode("latin-1")
 
@@ -288,7 +292,7 @@ def safe_loads(data: bytes, source: str) -> object:
     except _Refused as e:
         raise DataError(f"{source}: refused pickle: {e}") from None
     except (pickle.UnpicklingError, EOFError, ValueError, TypeError, AttributeError, IndexError, KeyError,
-            MemoryError, OverflowError, UnicodeDecodeError, RecursionError) as e:  # fmt: skip
+            MemoryError, OverflowError, UnicodeDecodeError, RecursionError, LookupError) as e:  # fmt: skip
         raise DataError(f"{source}: malformed pickle ({type(e).__name__}: {e})") from None
 
 
