@@ -205,6 +205,26 @@ def _fanout_pickle(levels: int = 12, width: int = 10) -> bytes:
 
 
 BOMBS["shared_fanout"] = _fanout_pickle()
+BOMBS["self_reference"] = b"\x80\x02]q\x00h\x00a."  # a list that contains itself
+
+
+def test_4_shared_subtrees_count_at_the_depth_they_appear():
+    deep = _nested(20)  # 21 nested lists
+    shallow = [deep, 1]
+    # the walk meets deep under shallow first (2 levels up), then again under k more lists
+    for k, admitted in ((10, True), (11, False)):  # 1 + k + 21 levels against MAX_DEPTH = 32
+        data = pickle.dumps([_wrap(deep, k), shallow])
+        if admitted:
+            assert safe_loads(data, "ok")[1][0] == deep
+        else:
+            with pytest.raises(DataError, match="nested deeper than 32"):
+                safe_loads(data, "deep")
+
+
+def _wrap(x, n: int):
+    for _ in range(n):
+        x = [x]
+    return x
 
 
 @pytest.mark.parametrize("name", sorted(BOMBS))
@@ -670,6 +690,7 @@ def test_22_atomic_writes_keep_the_mode_and_honour_the_umask(tmp_path):
 # ----------------------------------------------------------------------------- 23-24: messages
 
 
+@pytest.mark.slow  # a fresh interpreter importing torch: 3-7 s
 def test_23_a_corrupt_image_gives_only_error_lines(model_path, tmp_path):
     import cv2
 

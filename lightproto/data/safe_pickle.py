@@ -70,7 +70,7 @@ MAX_ARRAY_ELEMENTS = 2**27
 #: Largest logical size of all arrays of one pickle together.
 MAX_TOTAL_ARRAY_BYTES = 2 * 2**30
 #: Most objects in the result, counted as a tree; also the longest container a call may build.
-MAX_ITEMS = 10_000_000
+MAX_ITEMS = 5_000_000
 #: Deepest nesting of containers (lists, tuples, dicts, sets, object arrays).
 MAX_DEPTH = 32
 
@@ -199,33 +199,68 @@ def _check_opcodes(data: bytes) -> None:
             raise _Refused(f"opcode {op.name} (the copyreg extension registry)")
 
 
+_CONTAINERS = (np.ndarray, dict, list, tuple, set, frozenset)
+
+
+def _children(x: Any) -> list[Any] | None:
+    """The elements of a container or object array (None for a plain array); checks array limits."""
+    if isinstance(x, np.ndarray):
+        _check_count("an array of elements", x.size, MAX_ARRAY_ELEMENTS)
+        _check_count("an array of bytes", x.size * max(x.itemsize, 1), MAX_ARRAY_BYTES)
+        if not x.dtype.hasobject:
+            return None
+        _check_count("an object array of elements", x.size, MAX_ITEMS)
+        return x.reshape(-1).tolist()
+    if isinstance(x, dict):
+        return [*x.keys(), *x.values()]
+    return list(x)
+
+
 def _check_result(obj: Any) -> None:
-    """Walk the result as a tree (iteratively) and enforce MAX_ITEMS, MAX_DEPTH and the array limits."""
-    items, total_bytes = 0, 0
-    stack: list[tuple[Any, int]] = [(obj, 0)]
+    """Enforce MAX_ITEMS, MAX_DEPTH and the array limits on the result, counted as a tree.
+
+    Shared references count every time they appear (a consumer walking the result sees them
+    so), yet each distinct object is visited once: the tree size, height and array bytes of
+    a subtree are computed bottom-up and reused, so a 1 KB pickle of lists referencing lists
+    (10**12 leaves as a tree) is refused at once. A container that contains itself is refused.
+    """
+    if not isinstance(obj, _CONTAINERS):
+        return
+    done: dict[int, tuple[int, int, int]] = {}  # id -> (objects, height, array bytes) of the subtree
+    open_ids: set[int] = set()
+    stack: list[tuple[Any, int, list[Any] | None]] = [(obj, 0, None)]
     while stack:
-        x, depth = stack.pop()
-        items += 1
+        x, depth, kids = stack.pop()
+        if kids is None:  # first visit: descend
+            if id(x) in done:  # shared: its subtree is known, but here it may sit deeper
+                if depth + done[id(x)][1] > MAX_DEPTH:
+                    raise _Refused(f"containers nested deeper than {MAX_DEPTH}")
+                continue
+            if id(x) in open_ids:
+                raise _Refused("a container contains itself")
+            if depth + 1 > MAX_DEPTH:
+                raise _Refused(f"containers nested deeper than {MAX_DEPTH}")
+            elements = _children(x)
+            if elements is None:  # a plain array
+                done[id(x)] = (1, 1, x.size * max(x.itemsize, 1))
+                continue
+            open_ids.add(id(x))
+            nested = [c for c in elements if isinstance(c, _CONTAINERS)]
+            stack.append((x, depth, [len(elements) - len(nested), *nested]))
+            stack.extend((c, depth + 1, None) for c in nested)
+            continue
+        scalars, *nested = kids  # second visit: every nested subtree is done
+        items, height, nbytes = 1 + scalars, 1, 0
+        if isinstance(x, np.ndarray):
+            nbytes = x.size * max(x.itemsize, 1)
+        for c in nested:
+            c_items, c_height, c_bytes = done[id(c)]
+            items, height, nbytes = items + c_items, max(height, 1 + c_height), nbytes + c_bytes
         if items > MAX_ITEMS:
             raise _Refused(f"the result holds more than {MAX_ITEMS} objects (counted as a tree)")
-        if isinstance(x, np.ndarray):
-            _check_count("an array of elements", x.size, MAX_ARRAY_ELEMENTS)
-            nbytes = x.size * max(x.itemsize, 1)
-            _check_count("an array of bytes", nbytes, MAX_ARRAY_BYTES)
-            total_bytes += nbytes
-            _check_count("arrays of total bytes", total_bytes, MAX_TOTAL_ARRAY_BYTES)
-            if not x.dtype.hasobject:
-                continue
-            children: Any = x.reshape(-1).tolist()
-        elif isinstance(x, dict):
-            children = [*x.keys(), *x.values()]
-        elif isinstance(x, (list, tuple, set, frozenset)):
-            children = x
-        else:
-            continue
-        if depth + 1 > MAX_DEPTH:
-            raise _Refused(f"containers nested deeper than {MAX_DEPTH}")
-        stack.extend((c, depth + 1) for c in children)
+        _check_count("arrays of total bytes", nbytes, MAX_TOTAL_ARRAY_BYTES)
+        open_ids.discard(id(x))
+        done[id(x)] = (items, height, nbytes)
 
 
 #: ``(module, name) -> object`` that a dataset pickle may reference; everything else is refused.
