@@ -35,7 +35,7 @@ import os
 import threading
 import time
 import warnings
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence, Sized
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -43,7 +43,7 @@ from typing import TYPE_CHECKING, Any
 import cv2
 import numpy as np
 
-from .errors import InputError, ModelError, as_image, as_K, check_range, describe
+from .errors import C_INT_MAX, InputError, ModelError, as_image, as_K, check_range, describe
 from .geometry import apply_intrinsics, box_corners, cell_centers, project_points, transform_points
 from .matching import CategoryMatches, MatchOptions, match_features
 from .types import F64, Camera, Detection
@@ -68,9 +68,6 @@ MAX_THREADS: int = max(1, os.cpu_count() or 1)
 #: Most cell grids a :class:`Detector` keeps (one per distinct image size, about 100 KB
 #: each); the least recently used one is dropped beyond that.
 CELL_CACHE_SIZE: int = 32
-
-#: Largest value of a C ``int``, the type of the solvers' counts and iterations.
-_C_INT_MAX = 2**31 - 1
 
 #: Longest side in pixels of a model file's backend input size (``input_size``); a
 #: 4096 x 4096 input already needs gigabytes of activations.
@@ -133,9 +130,9 @@ class DetectorOptions:
         check_range("instance_similarity_threshold", self.instance_similarity_threshold, -1.0, 1.0)
         check_range("pnp_threshold_cells", self.pnp_threshold_cells, 0.0, None, low_open=True)
         check_range("refine_threshold_cells", self.refine_threshold_cells, 0.0, None, low_open=True)
-        check_range("min_points", self.min_points, 6, _C_INT_MAX, integer=True)
-        check_range("max_instances", self.max_instances, 1, _C_INT_MAX, integer=True)
-        check_range("max_iters", self.max_iters, 1, _C_INT_MAX, integer=True)
+        check_range("min_points", self.min_points, 6, C_INT_MAX, integer=True)
+        check_range("max_instances", self.max_instances, 1, C_INT_MAX, integer=True)
+        check_range("max_iters", self.max_iters, 1, C_INT_MAX, integer=True)
         check_range("confidence", self.confidence, 0.0, 1.0, low_open=True, high_open=True)
         check_range("seed", self.seed, 0, 2**31 - 1, integer=True)
         if not isinstance(self.refine, (bool, np.bool_)):
@@ -595,8 +592,8 @@ def _model_defaults(inference: dict[str, Any], path: Path) -> dict[str, Any]:
     """
     known = set(DetectorOptions.field_names()) - {"threads"}
     if "threads" in inference:
-        log.info("%s: ignoring the model file's threads=%r (only the caller sets torch threads)", path,
-                 inference["threads"])  # fmt: skip
+        note = "%s: ignoring the model file's threads=%r (only the caller sets torch threads)"
+        log.info(note, path, inference["threads"])
     defaults = {k: v for k, v in inference.items() if k in known}
     if isinstance(defaults.get("categories"), list):
         defaults["categories"] = tuple(defaults["categories"])
@@ -730,19 +727,14 @@ def _is_k_like(x: Any) -> bool:
         return False
 
 
-def _repeat(x: Any) -> Iterable[Any]:
-    while True:
-        yield x
-
-
 def _pair_cameras(images: Iterable[Any], cameras: Any) -> Iterable[tuple[Any, Any]]:
     """``(image, camera)`` pairs of :meth:`Detector.detect_many`; a camera count that differs is an error."""
     if cameras is None or isinstance(cameras, (Camera, np.ndarray)) or _is_k_like(cameras):
         for img in images:
             yield img, cameras
         return
-    if hasattr(images, "__len__") and hasattr(cameras, "__len__") and len(images) != len(cameras):  # type: ignore[arg-type]
-        raise InputError(f"cameras must have one camera per image ({len(images)}), got {len(cameras)}")  # type: ignore[arg-type]
+    if isinstance(images, Sized) and isinstance(cameras, Sized) and len(images) != len(cameras):
+        raise InputError(f"cameras must have one camera per image ({len(images)}), got {len(cameras)}")
     cams = iter(cameras)
     end = object()
     for i, img in enumerate(images):

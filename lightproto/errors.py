@@ -25,7 +25,13 @@ __all__ = [
     "as_rotation",
     "check_range",
     "describe",
+    "C_INT_MAX",
 ]
+
+#: Largest value of a C ``int``: the type OpenCV, pycolmap and scipy take for counts,
+#: iterations and seeds. Integer options are bounded by it, so a value such as
+#: ``max_iters=1e12`` is refused up front instead of failing in every call.
+C_INT_MAX = 2**31 - 1
 
 
 class LightprotoError(Exception):

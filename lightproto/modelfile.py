@@ -51,6 +51,8 @@ _FORMAT = "lightproto-model"
 def _to_storable(x: Any) -> Any:
     if isinstance(x, np.ndarray):
         return torch.from_numpy(np.ascontiguousarray(x))
+    if isinstance(x, torch.Tensor):
+        return x.detach().cpu().contiguous()  # loading refuses views
     if isinstance(x, np.generic):
         return x.item()
     if isinstance(x, str):
@@ -185,10 +187,14 @@ def _check_types(payload: dict[str, Any], name: str) -> None:
 
 
 def _check_content(payload: dict[str, Any], name: str) -> None:
-    """ModelError for non-finite weights or prototypes, or a checksum that does not match."""
-    for tname, t in _named_tensors(payload["state_dict"], "state_dict") + _named_tensors(
-        payload["prototypes"], "prototypes"
-    ):
+    """ModelError for views, non-finite weights or prototypes, or a checksum that does not match."""
+    tensors = _named_tensors(payload["state_dict"], "state_dict") + _named_tensors(payload["prototypes"], "prototypes")
+    for tname, t in tensors:
+        # save_model_file writes contiguous tensors; a strided view (e.g. a 1-element storage
+        # expanded to 10**10 elements with stride 0) would make every later copy a memory bomb
+        if not t.is_contiguous() or t.numel() * t.element_size() > t.untyped_storage().nbytes():
+            raise ModelError(f"{name} is corrupt: tensor {tname} of shape {tuple(t.shape)} is a view, not stored data")
+    for tname, t in tensors:
         if (t.is_floating_point() or t.is_complex()) and not bool(torch.isfinite(t).all()):
             raise ModelError(f"{name} is corrupt: tensor {tname} holds NaN or inf")
     stored = payload.get("checksum")
@@ -235,15 +241,18 @@ def load_model_file(path: str | os.PathLike[str]) -> ModelFile:
         if key not in payload:
             raise ModelError(f"{name} lacks the required key {key!r}")
     _check_types(payload, name)
-    _check_content(payload, name)
     backend = payload["backend"]
-    return ModelFile(
-        backend_name=backend["name"],
-        backend_config=_to_numpy(backend["config"]),
-        state_dict=payload["state_dict"],
-        categories=list(payload["categories"]),
-        prototypes=_to_numpy(payload["prototypes"]),
-        inference=_to_numpy(payload.get("inference", {})),
-        meta=_to_numpy(payload.get("meta", {})),
-        version=version,
-    )
+    try:
+        _check_content(payload, name)
+        return ModelFile(
+            backend_name=backend["name"],
+            backend_config=_to_numpy(backend["config"]),
+            state_dict=payload["state_dict"],
+            categories=list(payload["categories"]),
+            prototypes=_to_numpy(payload["prototypes"]),
+            inference=_to_numpy(payload.get("inference", {})),
+            meta=_to_numpy(payload.get("meta", {})),
+            version=version,
+        )
+    except RecursionError:
+        raise ModelError(f"{name} is corrupt: its entries are nested too deeply") from None

@@ -481,6 +481,23 @@ def test_14_corrupt_tensors_are_detected(model_path, tmp_path):
     assert load_model_file(older).categories == load_model_file(model_path).categories  # files without one load
 
 
+def test_14_strided_views_and_deep_nesting_are_refused(model_path, tmp_path):
+    def view(p):
+        p["prototypes"]["features"] = torch.zeros(1).expand(10**5, 10**5)  # 10**10 elements on 4 bytes
+        p.pop("checksum")
+
+    with pytest.raises(ModelError, match="is a view, not stored data"):
+        load_model_file(_edited_model(model_path, tmp_path, view))
+    limit = sys.getrecursionlimit()
+    sys.setrecursionlimit(20_000)  # only torch.save needs it, to write the hostile file
+    try:
+        deep = _edited_model(model_path, tmp_path, lambda p: p["meta"].update(deep=_nested(5000)))
+    finally:
+        sys.setrecursionlimit(limit)
+    with pytest.raises(ModelError, match="nested too deeply"):
+        load_model_file(deep)
+
+
 def test_14_the_shipped_default_model_still_loads():
     assert len(load_model_file(REPO / "lightproto" / "models" / "default.pt").categories) == 6
 

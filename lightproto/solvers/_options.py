@@ -11,14 +11,9 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any, NamedTuple
 
-from ..errors import InputError, check_range, describe
+from ..errors import C_INT_MAX, InputError, check_range, describe
 
 __all__ = ["Interval", "validate_options", "C_INT_MAX"]
-
-#: Largest value of a C ``int``: the type OpenCV, pycolmap and scipy take for counts,
-#: iterations and seeds. Integer fields without an upper bound are capped here, so an
-#: option such as ``max_iters=1e12`` is refused up front instead of failing in every call.
-C_INT_MAX = 2**31 - 1
 
 
 class Interval(NamedTuple):
@@ -40,7 +35,8 @@ def validate_options(
 ) -> None:
     """Check every listed field of a frozen options dataclass; coerce integers to int.
 
-    Integer fields whose interval has no upper bound are bounded by :data:`C_INT_MAX`.
+    Integer fields whose interval has no upper bound are bounded by
+    :data:`lightproto.errors.C_INT_MAX` (the C ``int`` the backends take).
 
     Raises:
         InputError: naming the first field that is out of its bounds, not a bool, or
