@@ -39,7 +39,8 @@ __all__ = [
 ]
 
 _NEW_FILE_MODE = 0o666  # less the umask, applied by the kernel at creation
-_TEMP_NAME = re.compile(r"^\..*\.[0-9a-f]{8}\.tmp(\.[^.]*)?$")
+# ``.<stem>.<8 chars>.tmp<suffix>``: 8 hex digits now, [a-z0-9_] as tempfile.mkstemp named them before
+_TEMP_NAME = re.compile(r"^\..*\.[a-z0-9_]{8}\.tmp(\.[^.]*)?$")
 
 
 def is_temporary(path: str | os.PathLike[str]) -> bool:

@@ -151,6 +151,16 @@ def test_3_unusable_output_paths_are_refused_before_the_batch(model_path, tmp_pa
         assert message in err and len(_error_lines(err)) == 1
 
 
+def test_3_evaluate_output_folders_are_checked_before_the_run(model_path, sample_prefix, tmp_path, capsys):
+    (tmp_path / "afile").write_text("x")
+    for flag in ("--write-results", "--plots"):
+        code = main(["evaluate", "--data", str(sample_prefix.parent), "--model", str(model_path), "--oracle", flag,
+                     str(tmp_path / "afile")])  # fmt: skip
+        err = _error_lines(capsys.readouterr().err)
+        expected = f"error: {flag} must be a folder, got {str(tmp_path / 'afile')!r} (an existing file)"
+        assert code == 2 and err == [expected]
+
+
 def test_3_a_failed_final_write_puts_the_records_on_stdout(model_path, tmp_path, capsys, monkeypatch):
     import lightproto._io as io_module
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from typing import Any
 
@@ -166,6 +167,9 @@ def _check_args(args: argparse.Namespace) -> None:
     if args.results and used:
         flag = "set" if used[0] == "options" else used[0].replace("_", "-")
         raise InputError(f"--{flag} needs --data (a model run), not --results")
+    for flag, folder in (("--write-results", args.write_results), ("--plots", args.plots)):
+        if folder is not None and os.path.exists(folder) and not os.path.isdir(folder):
+            raise InputError(f"{flag} must be a folder, got {folder!r} (an existing file)")  # before the run, not after
 
 
 def _robustness_table(args: argparse.Namespace) -> int:
