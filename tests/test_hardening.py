@@ -261,6 +261,13 @@ def test_4_pickle_bombs_stay_within_memory_in_a_subprocess(tmp_path):
     assert r.stdout.count("refused") == len(BOMBS) and "LOADED" not in r.stdout
 
 
+@pytest.mark.parametrize("opcode", [b"\x8e", b"\x8d", b"\x95"])  # BINBYTES8, BINUNICODE8, FRAME
+def test_4_declared_lengths_beyond_the_data_are_refused_before_allocating(opcode):
+    data = b"\x80\x04" + opcode + (2**40).to_bytes(8, "little") + b"abc."
+    with pytest.raises(DataError, match="^len.pkl: malformed pickle"):
+        safe_loads(data, "len.pkl")
+
+
 def test_4_evaluate_results_bomb_is_one_error_line(tmp_path, capsys):
     bomb = tmp_path / "results_x.pkl"
     bomb.write_bytes(pickle.dumps({"gt_class_ids": _Reduce(np.ndarray, ((4 * 10**9,), np.dtype("f8"), b"x" * 8, 0,
