@@ -58,6 +58,7 @@ __all__ = [
     "FULL_FRAME_DIAGONAL_MM",
     "MAX_IMAGE_PIXELS",
     "check_pixel_limit",
+    "decode_quietly",
 ]
 
 log = logging.getLogger(__name__)
