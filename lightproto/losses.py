@@ -2,8 +2,15 @@
 
 Both follow the official code (shared/PAPER_NOTES.md C.2, C.3): the contrastive loss
 is a softmax cross-entropy with logit scale ``kappa = 1 / 0.07`` over every vertex slot of
-every category (padded slots excluded), averaged over all visible vertices of the batch;
-the dice loss uses the literal +1 smoothing.
+every category (padded slots excluded), averaged over all rows of the batch; the dice
+loss uses the literal +1 smoothing.
+
+The rows of the contrastive loss are features read off the batch's maps, either at the
+projections of visible vertices (the paper: :func:`gather_bilinear`, one batched bilinear
+gather for the whole batch) or at the map cells themselves (dense cell targets:
+:func:`gather_cells`). A row's target is one vertex (:func:`vertex_contrastive_loss`) or
+a distribution over its category's vertices (:func:`soft_vertex_targets`,
+:func:`soft_contrastive_loss`).
 """
 
 from __future__ import annotations
@@ -11,7 +18,16 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 
-__all__ = ["sample_at_cells", "vertex_contrastive_loss", "dice_loss", "KAPPA"]
+__all__ = [
+    "sample_at_cells",
+    "gather_bilinear",
+    "gather_cells",
+    "vertex_contrastive_loss",
+    "soft_vertex_targets",
+    "soft_contrastive_loss",
+    "dice_loss",
+    "KAPPA",
+]
 
 #: Logit scale of the vMF contrastive loss (1 / 0.07; PAPER_NOTES C.2).
 KAPPA = 1.0 / 0.07
@@ -43,6 +59,71 @@ def sample_at_cells(features: torch.Tensor, cells: torch.Tensor) -> torch.Tensor
     return out[0, :, 0].T
 
 
+def _cell_rows(maps: torch.Tensor) -> torch.Tensor:
+    """(B, D, h, w) maps -> (B * h * w, D) rows, row ``(b * h + i) * w + j`` = cell (i, j) of map b.
+
+    One channels-last copy per batch: its backward is one (B, D, h, w) gradient, however many
+    rows are read (each ``grid_sample`` call back-propagates a zero-filled gradient of its whole map).
+    """
+    return maps.permute(0, 2, 3, 1).reshape(-1, maps.shape[1])
+
+
+def gather_bilinear(maps: torch.Tensor, batch_index: torch.Tensor, cells: torch.Tensor) -> torch.Tensor:
+    """Bilinearly sample a batch of feature maps at continuous cell coordinates, in one gather.
+
+    The same values and gradients as :func:`sample_at_cells` on each row's own map
+    (``grid_sample``, ``align_corners=True``, zero padding: a corner outside the map
+    contributes 0), for all rows of all maps at once.
+
+    Args:
+        maps: (B, D, h, w) float maps.
+        batch_index: (N,) int64, the map of each row, in [0, B).
+        cells: (N, 2) float coordinates (x, y) in cells (cell (i, j) is at x = j, y = i).
+
+    Returns:
+        (N, D) sampled features, differentiable with respect to ``maps``.
+
+    Example:
+        >>> f = torch.arange(12.0).reshape(2, 1, 2, 3)
+        >>> gather_bilinear(f, torch.tensor([0, 1]), torch.tensor([[2.0, 1.0], [0.5, 0.0]])).flatten().tolist()
+        [5.0, 6.5]
+    """
+    B, D, h, w = maps.shape
+    if cells.shape[0] == 0:
+        return maps.new_zeros((0, D))
+    xy = cells.to(torch.float64)
+    x0 = torch.floor(xy[:, 0])
+    y0 = torch.floor(xy[:, 1])
+    fx = (xy[:, 0] - x0).to(maps.dtype)
+    fy = (xy[:, 1] - y0).to(maps.dtype)
+    x0l, y0l = x0.long(), y0.long()
+    xs = torch.stack([x0l, x0l + 1, x0l, x0l + 1], dim=1)  # (N, 4) corners: (x0,y0) (x1,y0) (x0,y1) (x1,y1)
+    ys = torch.stack([y0l, y0l, y0l + 1, y0l + 1], dim=1)
+    weights = torch.stack([(1 - fx) * (1 - fy), fx * (1 - fy), (1 - fx) * fy, fx * fy], dim=1)
+    inside = (xs >= 0) & (xs < w) & (ys >= 0) & (ys < h)
+    weights = weights * inside.to(maps.dtype)
+    flat = (batch_index.long()[:, None] * h + ys.clamp(0, h - 1)) * w + xs.clamp(0, w - 1)
+    return F.embedding_bag(flat, _cell_rows(maps), per_sample_weights=weights, mode="sum")
+
+
+def gather_cells(maps: torch.Tensor, flat_index: torch.Tensor) -> torch.Tensor:
+    """Features of whole cells of a batch of maps, in one gather.
+
+    Args:
+        maps: (B, D, h, w) float maps.
+        flat_index: (N,) int64 cell indices ``(b * h + i) * w + j`` into the batch.
+
+    Returns:
+        (N, D) features, differentiable with respect to ``maps``.
+
+    Example:
+        >>> f = torch.arange(12.0).reshape(2, 1, 2, 3)
+        >>> gather_cells(f, torch.tensor([5, 6])).flatten().tolist()
+        [5.0, 6.0]
+    """
+    return _cell_rows(maps).index_select(0, flat_index.long())
+
+
 def vertex_contrastive_loss(
     pixel_features: torch.Tensor,
     category_ids: torch.Tensor,
@@ -72,6 +153,81 @@ def vertex_contrastive_loss(
     logits = logits.masked_fill(~valid.reshape(1, C * V), float("-inf"))
     target = category_ids * V + vertex_ids
     return F.cross_entropy(logits, target)
+
+
+def soft_vertex_targets(
+    points: torch.Tensor,
+    category_ids: torch.Tensor,
+    vertices: torch.Tensor,
+    valid: torch.Tensor,
+    sigma: float,
+) -> torch.Tensor:
+    """Gaussian target distributions over each row's own category's vertices.
+
+    ``q_k ∝ exp(-|p - v_k|^2 / (2 sigma^2))`` over the valid vertices ``v_k`` of the row's
+    category (padded slots get 0), normalised to sum to 1.
+
+    Args:
+        points: (N, 3) float points in the prototype frame (unit box diagonal).
+        category_ids: (N,) int64 category of each row.
+        vertices: (C, V, 3) float prototype vertices in the same frame.
+        valid: (C, V) bool, False for padded slots.
+        sigma: the Gaussian's standard deviation, in the frame's unit (a fraction of the diagonal).
+
+    Returns:
+        (N, V) float32, rows summing to 1 (no gradient).
+
+    Example:
+        >>> v = torch.tensor([[[0.0, 0, 0], [1.0, 0, 0]]])
+        >>> ok = torch.ones(1, 2, dtype=torch.bool)
+        >>> soft_vertex_targets(torch.tensor([[0.5, 0, 0]]), torch.tensor([0]), v, ok, 0.1).tolist()
+        [[0.5, 0.5]]
+    """
+    with torch.no_grad():
+        cats = category_ids.long()
+        d2 = (points.to(torch.float32)[:, None, :] - vertices.to(torch.float32)[cats]).square().sum(-1)  # (N, V)
+        logits = (-0.5 / float(sigma) ** 2) * d2
+        logits = logits.masked_fill(~valid[cats], float("-inf"))
+        return torch.softmax(logits, dim=1)
+
+
+def soft_contrastive_loss(
+    pixel_features: torch.Tensor,
+    category_ids: torch.Tensor,
+    target_probs: torch.Tensor,
+    vertex_features: torch.Tensor,
+    valid: torch.Tensor,
+    kappa: float = KAPPA,
+) -> torch.Tensor:
+    """Cross-entropy of sampled pixel features against a target distribution over vertices.
+
+    The logits are those of :func:`vertex_contrastive_loss` (every vertex slot of every
+    category, padded slots excluded); the target puts ``target_probs`` on the row's own
+    category's slots and 0 elsewhere. A one-hot ``target_probs`` gives exactly
+    :func:`vertex_contrastive_loss`.
+
+    Args:
+        pixel_features: (N, D) features of the rows.
+        category_ids: (N,) int64 category of each row.
+        target_probs: (N, V) float target over the row's category's slots (rows sum to 1,
+            0 on padded slots), e.g. from :func:`soft_vertex_targets`.
+        vertex_features: (C, V, D) learnable vertex features (normalised here).
+        valid: (C, V) bool, False for padded slots.
+        kappa: logit scale.
+
+    Returns:
+        Scalar mean loss over the N rows (0 when N == 0, still differentiable).
+    """
+    if pixel_features.shape[0] == 0:
+        return vertex_features.sum() * 0.0
+    C, V, D = vertex_features.shape
+    memory = F.normalize(vertex_features, dim=-1).reshape(C * V, D)
+    logits = kappa * (pixel_features @ memory.T)
+    logits = logits.masked_fill(~valid.reshape(1, C * V), float("-inf"))
+    log_p = F.log_softmax(logits, dim=1).reshape(-1, C, V)
+    own = log_p[torch.arange(log_p.shape[0]), category_ids.long()]  # (N, V)
+    own = own.masked_fill(~valid[category_ids.long()], 0.0)  # 0 * -inf would be NaN
+    return -(target_probs.to(own.dtype) * own).sum(1).mean()
 
 
 def dice_loss(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:

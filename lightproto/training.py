@@ -45,8 +45,17 @@ from torch import nn
 
 from ._io import atomic_path
 from .errors import InputError, check_range
+from .features.base import seeded
 from .geometry import align_rotation_y
-from .losses import KAPPA, dice_loss, sample_at_cells, vertex_contrastive_loss
+from .losses import (
+    KAPPA,
+    dice_loss,
+    gather_bilinear,
+    gather_cells,
+    soft_contrastive_loss,
+    soft_vertex_targets,
+    vertex_contrastive_loss,
+)
 from .types import SYMMETRIC_CATEGORIES, Camera
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -58,12 +67,25 @@ __all__ = [
     "MixSampler",
     "annotate",
     "Annotation",
+    "CellTargets",
+    "compute_losses",
     "lr_at",
     "train",
     "build_model_file",
 ]
 
 log = logging.getLogger(__name__)
+
+#: Accepted values of ``TrainConfig.targets``.
+TARGETS: tuple[str, ...] = ("vertices", "cells-hard", "cells-soft")
+#: Accepted values of ``TrainConfig.schedule``.
+SCHEDULES: tuple[str, ...] = ("cosine", "one-cycle")
+#: ``TrainConfig`` fields a resumed run may change: they do not change what is trained.
+RESUMABLE_CHANGES: frozenset[str] = frozenset(
+    {"threads", "workers", "log_every", "checkpoint_every", "val_data", "val_every", "val_images", "inference"}
+)
+#: Initial learning rate of the one-cycle ramp, as a fraction of the peak (PyTorch's OneCycleLR div_factor).
+ONE_CYCLE_START = 1.0 / 25.0
 
 
 @dataclass(frozen=True)
@@ -85,7 +107,21 @@ class TrainConfig:
         kappa: logit scale of the contrastive loss.
         mask_weight: weight of the dice loss (paper 1.0).
         max_vertices_per_object: visible vertices sampled per object and branch (bounds
-            memory; None = all).
+            memory; None = all); ``targets="vertices"`` only.
+        targets: what the contrastive loss is trained on (:data:`TARGETS`): ``"vertices"``,
+            the paper's loss at the projections of the visible vertices; ``"cells-hard"``,
+            every map cell owned by exactly one object (the paper's occlusion rule) towards
+            the prototype vertex nearest to its ray's hit point; ``"cells-soft"``, the same
+            cells towards a Gaussian over their category's vertices by 3D distance from the
+            hit point (``soft_sigma``).
+        soft_sigma: standard deviation of the ``cells-soft`` Gaussian, as a fraction of the
+            prototype's diagonal.
+        max_cells_per_object: owned cells sampled per object and branch for the cell targets
+            (bounds memory and time; None = all).
+        schedule: :data:`SCHEDULES`: ``"cosine"``, linear warm-up from 0 over ``warmup``
+            iterations then cosine to ``eta_min`` (the official code); ``"one-cycle"``, a
+            cosine ramp from ``lr / 25`` to ``lr`` over ``warmup`` iterations then cosine to
+            ``eta_min``. Both reach ``eta_min`` at ``iterations``; see :func:`lr_at`.
         n_vertices: prototype vertices per category (paper 1000).
         augment: photometric augmentation on/off.
         seed: seeds initialisation, sampling and augmentation.
@@ -114,6 +150,10 @@ class TrainConfig:
     kappa: float = KAPPA
     mask_weight: float = 1.0
     max_vertices_per_object: int | None = 256
+    targets: str = "vertices"
+    soft_sigma: float = 0.05
+    max_cells_per_object: int | None = 256
+    schedule: str = "cosine"
     n_vertices: int = 1000
     augment: bool = True
     seed: int = 0
@@ -147,6 +187,13 @@ class TrainConfig:
         check_range("mask_weight", self.mask_weight, 0.0, None)
         if self.max_vertices_per_object is not None:
             check_range("max_vertices_per_object", self.max_vertices_per_object, 1, None, integer=True)
+        if self.targets not in TARGETS:
+            raise InputError(f"targets must be one of {list(TARGETS)}, got {self.targets!r}")
+        check_range("soft_sigma", self.soft_sigma, 0.0, None, low_open=True)
+        if self.max_cells_per_object is not None:
+            check_range("max_cells_per_object", self.max_cells_per_object, 1, None, integer=True)
+        if self.schedule not in SCHEDULES:
+            raise InputError(f"schedule must be one of {list(SCHEDULES)}, got {self.schedule!r}")
         check_range("n_vertices", self.n_vertices, 24, None, integer=True)
         check_range("seed", self.seed, 0, 2**31 - 1, integer=True)
         if self.threads is not None:
@@ -169,20 +216,42 @@ class TrainConfig:
 VAL_THRESHOLDS = (0.3, 0.4, 0.5, 0.6, 0.7, 0.8)
 
 
-def lr_at(iteration: int, lr: float, eta_min: float, warmup: int, total: int) -> float:
-    """Learning rate at an iteration: linear warm-up from 0, then cosine to ``eta_min``.
+def lr_at(
+    iteration: int, lr: float, eta_min: float, warmup: int, total: int, schedule: str = "cosine"
+) -> float:
+    """Learning rate of one planned schedule at an iteration: a warm-up, then cosine to ``eta_min``.
 
-    The official schedule (PAPER_NOTES C.4): ``lr * it / warmup`` for ``it < warmup``, then
+    A function of the iteration and the plan only, so that a run stopped anywhere and
+    resumed continues the same curve (no re-heating). ``"cosine"`` is the official schedule
+    (PAPER_NOTES C.4): ``lr * it / warmup`` for ``it < warmup``, then
     ``eta_min + (lr - eta_min) (1 + cos(pi (it - warmup) / (total - warmup))) / 2``.
+    ``"one-cycle"`` replaces the linear warm-up by a cosine ramp from ``lr / 25`` to ``lr``
+    (the first half of PyTorch's ``OneCycleLR`` with ``pct_start = warmup / total``). Both
+    reach ``eta_min`` at ``total`` and stay there.
+
+    Args:
+        iteration: the optimiser step about to be taken, >= 0.
+        lr: the peak learning rate.
+        eta_min: the final learning rate.
+        warmup: warm-up iterations.
+        total: the planned number of iterations.
+        schedule: one of :data:`SCHEDULES`.
 
     Example:
         >>> lr_at(0, 1e-4, 1e-7, 500, 1000), lr_at(500, 1e-4, 1e-7, 500, 1000)
         (0.0, 0.0001)
         >>> round(lr_at(1000, 1e-4, 1e-7, 500, 1000), 12)
         1e-07
+        >>> round(lr_at(0, 1e-3, 0.0, 10, 100, "one-cycle"), 12), lr_at(10, 1e-3, 0.0, 10, 100, "one-cycle")
+        (4e-05, 0.001)
     """
+    if schedule not in SCHEDULES:
+        raise InputError(f"schedule must be one of {list(SCHEDULES)}, got {schedule!r}")
     if iteration < warmup:
-        return lr * iteration / warmup
+        if schedule == "cosine":
+            return lr * iteration / warmup
+        start = lr * ONE_CYCLE_START
+        return start + (lr - start) * 0.5 * (1.0 - math.cos(math.pi * iteration / warmup))
     span = max(total - warmup, 1)
     p = min(max(iteration - warmup, 0), span) / span
     return eta_min + (lr - eta_min) * 0.5 * (1.0 + math.cos(math.pi * p))
@@ -197,6 +266,43 @@ def parse_dataset_spec(spec: str) -> tuple[str, str | None]:
 
 
 @dataclass(frozen=True, eq=False)
+class CellTargets:
+    """The dense cell targets of one image and branch: every map cell owned by exactly one object.
+
+    Ownership is the rasterizer's with the paper's occlusion rule (PAPER_NOTES C.1): a cell
+    covered by several objects belongs to none. K owned cells, in row-major order.
+
+    Attributes:
+        flat_index: (K,) int64 cell index ``i * w + j`` in the (h, w) map.
+        object_index: (K,) int64 owning object, an index into ``Annotation.category_ids``.
+        vertex_index: (K,) int64 prototype vertex nearest to the cell ray's hit point.
+        points: (K, 3) float32 hit point in the unit-diagonal prototype frame.
+    """
+
+    flat_index: np.ndarray
+    object_index: np.ndarray
+    vertex_index: np.ndarray
+    points: np.ndarray
+
+    @classmethod
+    def empty(cls) -> CellTargets:
+        """No owned cell."""
+        z = np.zeros(0, np.int64)
+        return cls(z, z, z, np.zeros((0, 3), np.float32))
+
+    @classmethod
+    def from_rasterization(cls, r: Any) -> CellTargets:
+        """The owned cells of a :class:`~lightproto.rasterize.Rasterization`."""
+        flat = np.flatnonzero(r.object_index.reshape(-1) >= 0)
+        return cls(
+            flat_index=flat.astype(np.int64),
+            object_index=r.object_index.reshape(-1)[flat].astype(np.int64),
+            vertex_index=r.vertex_index.reshape(-1)[flat].astype(np.int64),
+            points=r.points_obj.reshape(-1, 3)[flat].astype(np.float32),
+        )
+
+
+@dataclass(frozen=True, eq=False)
 class Annotation:
     """Prototype annotations of one training image (both branches).
 
@@ -206,6 +312,7 @@ class Annotation:
         mean_cells, instance_cells: (M, V, 2) float32 map coordinates (x, y) of every vertex.
         mean_visible, instance_visible: (M, V) bool visibility by the paper's rule.
         mean_fg, instance_fg: (h, w) float32 union silhouettes of the two prototype renders.
+        mean_targets, instance_targets: the dense cell targets of the two branches.
     """
 
     image: np.ndarray
@@ -216,6 +323,8 @@ class Annotation:
     instance_visible: np.ndarray
     mean_fg: np.ndarray
     instance_fg: np.ndarray
+    mean_targets: CellTargets
+    instance_targets: CellTargets
 
 
 def canonical_rotations(rotations: np.ndarray, categories: Sequence[str]) -> np.ndarray:
@@ -259,7 +368,8 @@ def annotate(
         z2 = np.zeros((0, V, 2), np.float32)
         zb = np.zeros((0, V), bool)
         zf = np.zeros((hm, wm), np.float32)
-        return Annotation(img, np.zeros(0, np.int64), z2, zb, z2, zb, zf, zf)
+        none = CellTargets.empty()
+        return Annotation(img, np.zeros(0, np.int64), z2, zb, z2, zb, zf, zf, none, none)
     cats = np.array([bank.index(names[i]) for i in keep], dtype=np.int64)
     R = canonical_rotations(sample.rotations[keep], [names[i] for i in keep])
     t = np.asarray(sample.translations[keep], dtype=np.float64)
@@ -276,6 +386,8 @@ def annotate(
         instance_visible=inst.vertex_visible.copy(),
         mean_fg=mean.foreground.astype(np.float32),
         instance_fg=inst.foreground.astype(np.float32),
+        mean_targets=CellTargets.from_rasterization(mean),
+        instance_targets=CellTargets.from_rasterization(inst),
     )
 
 
@@ -335,50 +447,131 @@ def _param_groups(backend: FeatureBackend, vertex_features: nn.Parameter, weight
     decay: list[nn.Parameter] = [vertex_features]
     no_decay: list[nn.Parameter] = []
     for p in backend.trainable_parameters():
-        (decay if p.ndim > 1 else no_decay).append(p)
-    return [{"params": decay, "weight_decay": weight_decay}, {"params": no_decay, "weight_decay": 0.0}]
+        if p.requires_grad:  # a frozen trunk gets no optimiser state, whatever the backend lists
+            (decay if p.ndim > 1 else no_decay).append(p)
+    groups = [{"params": decay, "weight_decay": weight_decay}]
+    if no_decay:
+        groups.append({"params": no_decay, "weight_decay": 0.0})
+    return groups
 
 
-def _branch_rows(
-    feats: torch.Tensor, cells: np.ndarray, visible: np.ndarray, cats: np.ndarray, limit: int | None,
-    rng: np.random.Generator,
-) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Sampled features, categories and vertex ids of one image's visible vertices."""
-    rows_f, rows_c, rows_v = [], [], []
-    for o in range(len(cats)):
-        vid = np.flatnonzero(visible[o])
-        if vid.size == 0:
-            continue
-        if limit is not None and vid.size > limit:
-            vid = np.sort(rng.choice(vid, size=limit, replace=False))
-        rows_f.append(sample_at_cells(feats, torch.from_numpy(cells[o, vid])))
-        rows_c.append(torch.full((vid.size,), int(cats[o]), dtype=torch.int64))
-        rows_v.append(torch.from_numpy(vid.astype(np.int64)))
-    if not rows_f:
-        D = feats.shape[0]
-        return feats.new_zeros((0, D)), torch.zeros(0, dtype=torch.int64), torch.zeros(0, dtype=torch.int64)
-    return torch.cat(rows_f), torch.cat(rows_c), torch.cat(rows_v)
+@dataclass(frozen=True, eq=False)
+class _Rows:
+    """The contrastive-loss rows of one branch of a batch (N rows).
+
+    Attributes:
+        category_ids: (N,) int64 category of each row.
+        vertex_ids: (N,) int64 target vertex slot within the category.
+        batch_index: (N,) int64 image of each row (vertex rows).
+        cells: (N, 2) float32 map coordinates (x, y) to sample bilinearly (vertex rows).
+        flat_index: (N,) int64 cell index into the batch, ``(b * h + i) * w + j`` (cell rows).
+        points: (N, 3) float32 hit points in the prototype frame (cell rows).
+    """
+
+    category_ids: torch.Tensor
+    vertex_ids: torch.Tensor
+    batch_index: torch.Tensor | None = None
+    cells: torch.Tensor | None = None
+    flat_index: torch.Tensor | None = None
+    points: torch.Tensor | None = None
+
+
+def _cat(parts: list[np.ndarray], dtype: Any, width: int | None = None) -> torch.Tensor:
+    if not parts:
+        return torch.zeros((0,) if width is None else (0, width), dtype=dtype)
+    return torch.from_numpy(np.concatenate(parts)).to(dtype)
+
+
+def _vertex_rows(batch: Sequence[Annotation], branch: str, limit: int | None, rng: np.random.Generator) -> _Rows:
+    """Rows at the projections of every object's visible vertices (at most ``limit`` per object, drawn by ``rng``)."""
+    bi, cells, cats, verts = [], [], [], []
+    for b, a in enumerate(batch):
+        xy = a.mean_cells if branch == "mean" else a.instance_cells
+        visible = a.mean_visible if branch == "mean" else a.instance_visible
+        for o in range(len(a.category_ids)):
+            vid = np.flatnonzero(visible[o])
+            if vid.size == 0:
+                continue
+            if limit is not None and vid.size > limit:
+                vid = np.sort(rng.choice(vid, size=limit, replace=False))
+            bi.append(np.full(vid.size, b, np.int64))
+            cells.append(xy[o, vid])
+            cats.append(np.full(vid.size, int(a.category_ids[o]), np.int64))
+            verts.append(vid.astype(np.int64))
+    return _Rows(category_ids=_cat(cats, torch.int64), vertex_ids=_cat(verts, torch.int64),
+                 batch_index=_cat(bi, torch.int64), cells=_cat(cells, torch.float32, 2))
+
+
+def _owned_cell_rows(
+    batch: Sequence[Annotation], branch: str, limit: int | None, rng: np.random.Generator, map_size: tuple[int, int]
+) -> _Rows:
+    """Rows at every object's owned cells (at most ``limit`` per object, drawn by ``rng``)."""
+    h, w = map_size
+    flat, cats, verts, points = [], [], [], []
+    for b, a in enumerate(batch):
+        t = a.mean_targets if branch == "mean" else a.instance_targets
+        for o in range(len(a.category_ids)):
+            sel = np.flatnonzero(t.object_index == o)
+            if sel.size == 0:
+                continue
+            if limit is not None and sel.size > limit:
+                sel = np.sort(rng.choice(sel, size=limit, replace=False))
+            flat.append(b * h * w + t.flat_index[sel])
+            cats.append(np.full(sel.size, int(a.category_ids[o]), np.int64))
+            verts.append(t.vertex_index[sel])
+            points.append(t.points[sel])
+    return _Rows(category_ids=_cat(cats, torch.int64), vertex_ids=_cat(verts, torch.int64),
+                 flat_index=_cat(flat, torch.int64), points=_cat(points, torch.float32, 3))
+
+
+def _contrastive_term(
+    maps: torch.Tensor, batch: Sequence[Annotation], branch: str, vertex_features: nn.Parameter, valid: torch.Tensor,
+    config: TrainConfig, rng: np.random.Generator, prototype_vertices: torch.Tensor | None,
+) -> torch.Tensor:
+    """The contrastive loss of one branch under ``config.targets``."""
+    if config.targets == "vertices":
+        rows = _vertex_rows(batch, branch, config.max_vertices_per_object, rng)
+        assert rows.batch_index is not None and rows.cells is not None
+        feats = gather_bilinear(maps, rows.batch_index, rows.cells)
+    else:
+        rows = _owned_cell_rows(batch, branch, config.max_cells_per_object, rng, (maps.shape[-2], maps.shape[-1]))
+        assert rows.flat_index is not None
+        feats = gather_cells(maps, rows.flat_index)
+    if config.targets == "cells-soft":
+        if prototype_vertices is None:
+            raise InputError("prototype_vertices must be the (C, V, 3) prototype vertices for cells-soft, got None")
+        assert rows.points is not None
+        q = soft_vertex_targets(rows.points, rows.category_ids, prototype_vertices, valid, config.soft_sigma)
+        return soft_contrastive_loss(feats, rows.category_ids, q, vertex_features, valid, config.kappa)
+    return vertex_contrastive_loss(feats, rows.category_ids, rows.vertex_ids, vertex_features, valid, config.kappa)
 
 
 def compute_losses(
     backend: Any, vertex_features: nn.Parameter, valid: torch.Tensor, batch: Sequence[Annotation],
-    config: TrainConfig, rng: np.random.Generator,
+    config: TrainConfig, rng: np.random.Generator, prototype_vertices: torch.Tensor | None = None,
 ) -> dict[str, torch.Tensor]:
-    """Forward a batch and return its losses (``loss`` is the total to minimise)."""
+    """Forward a batch and return its losses (``loss`` is the total to minimise).
+
+    Args:
+        backend: the feature backend (training mode).
+        vertex_features: (C, V, D) learnable vertex features.
+        valid: (C, V) bool, False for padded slots.
+        batch: the batch's annotations.
+        config: the run's configuration (``targets``, caps, ``kappa``, ``mask_weight``).
+        rng: draws the rows kept under the per-object caps.
+        prototype_vertices: (C, V, 3) float32 prototype vertices (unit diagonal); needed by
+            ``targets="cells-soft"``.
+
+    Returns:
+        ``contrast_mean``, ``contrast_instance``, ``dice_mean`` and ``dice_instance`` (when the
+        backend has foreground maps and ``mask_weight > 0``) and their total ``loss``.
+    """
     images = torch.from_numpy(np.stack([a.image for a in batch]))
     fm = backend(images)
     out: dict[str, torch.Tensor] = {}
     for branch, maps in (("mean", fm.mean), ("instance", fm.instance)):
-        fs, cs, vs = [], [], []
-        for b, a in enumerate(batch):
-            cells = a.mean_cells if branch == "mean" else a.instance_cells
-            vis = a.mean_visible if branch == "mean" else a.instance_visible
-            f, c, v = _branch_rows(maps[b], cells, vis, a.category_ids, config.max_vertices_per_object, rng)
-            fs.append(f)
-            cs.append(c)
-            vs.append(v)
-        out[f"contrast_{branch}"] = vertex_contrastive_loss(
-            torch.cat(fs), torch.cat(cs), torch.cat(vs), vertex_features, valid, config.kappa
+        out[f"contrast_{branch}"] = _contrastive_term(
+            maps, batch, branch, vertex_features, valid, config, rng, prototype_vertices
         )
     loss = 0.5 * (out["contrast_mean"] + out["contrast_instance"])
     if fm.fg_mean is not None and fm.fg_instance is not None and config.mask_weight > 0:
@@ -445,6 +638,23 @@ def train(
         stop_at: stop after this iteration (checkpoint and model file written), so that a
             long schedule can run in pieces with ``resume``; None = run to the end.
     """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    threads_before = torch.get_num_threads()
+    try:
+        # The caller's random state and thread count are restored afterwards (a library
+        # call must not change process-wide state); the run itself is seeded.
+        with seeded(config.seed):
+            if config.threads is not None:
+                torch.set_num_threads(config.threads)
+            return _train(config, out, resume, progress, stop_at)
+    finally:
+        if torch.get_num_threads() != threads_before:
+            torch.set_num_threads(threads_before)
+
+
+def _train(config: TrainConfig, out: Path, resume: bool, progress: bool, stop_at: int | None) -> Path:
+    """The work of :func:`train`, inside its seeded context."""
     from tqdm import tqdm
 
     from .data.augment import PhotometricAugment
@@ -452,11 +662,6 @@ def train(
     from .modelfile import save_model_file
     from .prototypes import PrototypeBank
 
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    if config.threads is not None:
-        torch.set_num_threads(config.threads)
-    torch.manual_seed(config.seed)
     datasets = _open_datasets(config.data)
     if config.init_from is not None:
         backend, bank = _initial_model(config.init_from)
@@ -465,18 +670,12 @@ def train(
         bank = PrototypeBank.default(feature_dim=backend.feature_dim, seed=config.seed, n_vertices=config.n_vertices)
     vertex_features = nn.Parameter(torch.from_numpy(np.asarray(bank.features, dtype=np.float32).copy()))
     valid = torch.from_numpy(np.asarray(bank.valid).copy())
+    prototype_vertices = torch.from_numpy(np.asarray(bank.vertices_padded, dtype=np.float32).copy())
     optimizer = torch.optim.AdamW(_param_groups(backend, vertex_features, config.weight_decay), lr=config.lr)
     start, wall_before = 0, 0.0
     ckpt_path = out / "checkpoint.pt"
     if resume:
-        if not ckpt_path.is_file():
-            raise InputError(f"resume needs {str(ckpt_path)!r}, which does not exist")
-        ck = torch.load(ckpt_path, map_location="cpu", weights_only=True)
-        backend.load_state_dict(ck["backend"])
-        with torch.no_grad():
-            vertex_features.copy_(ck["vertex_features"])
-        optimizer.load_state_dict(ck["optimizer"])
-        start, wall_before = int(ck["iteration"]), float(ck.get("wall_s", 0.0))
+        start, wall_before = _load_checkpoint(ckpt_path, config, backend, vertex_features, optimizer)
         log.info("resumed at iteration %d", start)
     backend.train()
     augment = PhotometricAugment() if config.augment else None
@@ -497,11 +696,11 @@ def train(
     bar = tqdm(total=config.iterations, initial=start, disable=not progress, desc="train", unit="it")
     with open(log_path, "a", encoding="utf-8") as logf:
         for batch in loader:
-            lr = lr_at(it, config.lr, config.eta_min, config.warmup, config.iterations)
+            lr = lr_at(it, config.lr, config.eta_min, config.warmup, config.iterations, config.schedule)
             for g in optimizer.param_groups:
                 g["lr"] = lr
             rng = np.random.default_rng([config.seed, 13, it])
-            losses = compute_losses(backend, vertex_features, valid, batch, config, rng)
+            losses = compute_losses(backend, vertex_features, valid, batch, config, rng, prototype_vertices)
             optimizer.zero_grad(set_to_none=True)
             losses["loss"].backward()
             optimizer.step()
@@ -541,6 +740,94 @@ def _initial_model(path: str) -> tuple[Any, Any]:
 
     detector = Detector.load(path)  # the one place that rebuilds a model file's backend and bank
     return detector.backend, detector.bank
+
+
+#: The entries of a checkpoint written by :func:`_save_checkpoint`.
+_CHECKPOINT_KEYS = ("backend", "vertex_features", "optimizer", "iteration", "wall_s", "config")
+
+
+def _one_line(exc: BaseException) -> str:
+    """An exception as one short line for an error message (torch's messages span many lines)."""
+    text = next((ln.strip() for ln in str(exc).splitlines() if ln.strip()), "")
+    text = text if len(text) <= 160 else text[:157] + "..."
+    return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
+
+
+def _config_differences(stored: Any, config: TrainConfig) -> list[str]:
+    """Fields (other than :data:`RESUMABLE_CHANGES`) where a checkpoint's stored config differs from ``config``.
+
+    A field missing from the stored config (a checkpoint written before the field existed)
+    counts as its default.
+    """
+    now = json.loads(json.dumps(config.to_dict()))
+    defaults = {f.name: f for f in dataclasses.fields(TrainConfig)}
+    out = []
+    for name, value in now.items():
+        if name in RESUMABLE_CHANGES:
+            continue
+        if name in stored:
+            before = stored[name]
+        else:
+            f = defaults[name]
+            default = f.default_factory() if f.default_factory is not dataclasses.MISSING else f.default
+            before = json.loads(json.dumps(default))
+        if before != value:
+            out.append(f"{name} {json.dumps(before)} in the checkpoint, {json.dumps(value)} now")
+    return out
+
+
+def _load_checkpoint(
+    path: Path, config: TrainConfig, backend: Any, vertex_features: nn.Parameter, optimizer: Any
+) -> tuple[int, float]:
+    """Restore a run from ``path`` into the given objects; returns (iteration, wall seconds before).
+
+    Raises:
+        InputError: if the checkpoint does not exist or was written by a run of another
+            configuration (apart from :data:`RESUMABLE_CHANGES`).
+        ModelError: if it is not a readable checkpoint of this model (empty, truncated,
+            refused by the weights-only unpickler, or of another architecture or vertex count).
+    """
+    from .errors import ModelError
+
+    where = f"checkpoint {str(path)!r}"
+    if not path.is_file():
+        raise InputError(f"resume needs {str(path)!r}, which does not exist")
+    try:
+        ck = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # torch.load's failure types are undocumented (EOF, zip, unpickler, ...)
+        raise ModelError(f"{where} cannot be read (empty, truncated or not a lightproto checkpoint): "
+                         f"{_one_line(exc)}") from None
+    if not isinstance(ck, dict) or any(k not in ck for k in _CHECKPOINT_KEYS):
+        found = sorted(map(str, ck)) if isinstance(ck, dict) else type(ck).__name__
+        raise ModelError(f"{where} must hold {list(_CHECKPOINT_KEYS)}, got {found}")
+    try:
+        stored = json.loads(ck["config"])
+    except (TypeError, ValueError) as exc:
+        raise ModelError(f"{where} has an unreadable config: {_one_line(exc)}") from None
+    if not isinstance(stored, dict):
+        raise ModelError(f"{where} has an unreadable config: {type(stored).__name__}, not a dict")
+    diff = _config_differences(stored, config)
+    if diff:
+        raise InputError(f"resume must use the configuration of {where}, got {'; '.join(diff[:4])}"
+                         f"{' (and more)' if len(diff) > 4 else ''}")
+    it, wall = ck["iteration"], ck["wall_s"]
+    if isinstance(it, bool) or not isinstance(it, int) or not 0 <= it <= config.iterations:
+        raise ModelError(f"{where} must be at an iteration in [0, {config.iterations}], got {it!r}")
+    if not isinstance(wall, (int, float)) or not math.isfinite(wall):
+        raise ModelError(f"{where} must record a finite wall_s, got {wall!r}")
+    vf = ck["vertex_features"]
+    if not isinstance(vf, torch.Tensor) or vf.shape != vertex_features.shape or not bool(torch.isfinite(vf).all()):
+        got = f"shape {tuple(vf.shape)}" if isinstance(vf, torch.Tensor) else type(vf).__name__
+        raise ModelError(f"{where} must hold finite vertex features of shape {tuple(vertex_features.shape)}, "
+                         f"got {got}")
+    try:
+        backend.load_state_dict(ck["backend"])
+        optimizer.load_state_dict(ck["optimizer"])
+    except Exception as exc:  # load_state_dict raises RuntimeError, ValueError, KeyError or TypeError
+        raise ModelError(f"{where} does not fit this model: {_one_line(exc)}") from None
+    with torch.no_grad():
+        vertex_features.copy_(vf)
+    return int(it), float(wall)
 
 
 def _save_checkpoint(
