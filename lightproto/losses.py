@@ -15,6 +15,8 @@ a distribution over its category's vertices (:func:`soft_vertex_targets`,
 
 from __future__ import annotations
 
+from typing import Any
+
 import torch
 import torch.nn.functional as F
 
@@ -124,6 +126,83 @@ def gather_cells(maps: torch.Tensor, flat_index: torch.Tensor) -> torch.Tensor:
     return _cell_rows(maps).index_select(0, flat_index.long())
 
 
+#: Rows per block of the contrastive loss: one (block, C * V) logit buffer is reused for all
+#: blocks, in the forward and the backward pass. Dense logits of a batch (7k rows x 6.7k slots,
+#: 190 MB, and as much again for the softmax and its gradient) are fresh allocations each step,
+#: and their page faults cost as much CPU time as the products themselves.
+LOSS_BLOCK_ROWS = 1024
+
+
+class _BlockedContrastive(torch.autograd.Function):
+    """Mean softmax cross-entropy ``logsumexp(kappa f M^T + penalty) - kappa f . t`` over rows, in blocks.
+
+    ``t`` is the row's target in memory space: its vertex's row of ``M`` (hard) or the
+    target-weighted sum of its category's rows (soft). The backward pass recomputes each
+    block's logits instead of storing them (a row's logit gradient is ``softmax - target``).
+    """
+
+    @staticmethod
+    def forward(  # type: ignore[override]
+        ctx: Any, f: torch.Tensor, memory: torch.Tensor, penalty: torch.Tensor, kappa: float,
+        category_ids: torch.Tensor, vertex_ids: torch.Tensor | None, target_probs: torch.Tensor | None, V: int,
+    ) -> torch.Tensor:
+        N = f.shape[0]
+        lse = torch.empty(N, dtype=f.dtype)
+        buf = torch.empty(min(LOSS_BLOCK_ROWS, N), memory.shape[0], dtype=f.dtype)
+        for lo in range(0, N, LOSS_BLOCK_ROWS):
+            hi = min(lo + LOSS_BLOCK_ROWS, N)
+            z = _block_logits(f[lo:hi], memory, penalty, kappa, buf)
+            m = z.max(dim=1).values
+            lse[lo:hi] = m + z.sub_(m[:, None]).exp_().sum(dim=1).log_()
+        target = _target_rows(memory, category_ids, vertex_ids, target_probs, V)
+        tgt = vertex_ids if vertex_ids is not None else target_probs
+        ctx.save_for_backward(f, memory, penalty, category_ids, lse, tgt)
+        ctx.kappa, ctx.V, ctx.hard = kappa, V, vertex_ids is not None
+        return (lse - kappa * (f * target).sum(dim=1)).mean()
+
+    @staticmethod
+    def backward(ctx: Any, grad: torch.Tensor) -> tuple[Any, ...]:  # type: ignore[override]
+        f, memory, penalty, category_ids, lse, tgt = ctx.saved_tensors
+        kappa, V = ctx.kappa, ctx.V
+        N = f.shape[0]
+        grad_f = torch.empty_like(f)
+        grad_memory = torch.zeros_like(memory)
+        buf = torch.empty(min(LOSS_BLOCK_ROWS, N), memory.shape[0], dtype=f.dtype)
+        for lo in range(0, N, LOSS_BLOCK_ROWS):
+            hi = min(lo + LOSS_BLOCK_ROWS, N)
+            p = _block_logits(f[lo:hi], memory, penalty, kappa, buf).sub_(lse[lo:hi, None]).exp_()  # softmax
+            rows = torch.arange(hi - lo)
+            if ctx.hard:
+                p[rows, category_ids[lo:hi] * V + tgt[lo:hi]] -= 1.0
+            else:
+                p.view(hi - lo, -1, V)[rows, category_ids[lo:hi]] -= tgt[lo:hi].to(p.dtype)
+            p.mul_(grad * (kappa / N))  # d loss / d (f M^T)
+            torch.mm(p, memory, out=grad_f[lo:hi])
+            grad_memory.addmm_(p.T, f[lo:hi])
+        return grad_f, grad_memory, None, None, None, None, None, None
+
+
+def _block_logits(f: torch.Tensor, memory: torch.Tensor, penalty: torch.Tensor, kappa: float,
+                  buf: torch.Tensor) -> torch.Tensor:
+    """``kappa f M^T + penalty`` for one block of rows, written into the head of ``buf``."""
+    z = buf[: f.shape[0]]
+    torch.mm(f, memory.T, out=z)
+    return z.mul_(kappa).add_(penalty)
+
+
+def _target_rows(memory: torch.Tensor, category_ids: torch.Tensor, vertex_ids: torch.Tensor | None,
+                 target_probs: torch.Tensor | None, V: int) -> torch.Tensor:
+    """(N, D) target of each row in memory space: its vertex's row, or its target-weighted category rows."""
+    if vertex_ids is not None:
+        return memory[category_ids * V + vertex_ids]
+    assert target_probs is not None
+    out = torch.empty(category_ids.shape[0], memory.shape[1], dtype=memory.dtype)
+    for c in torch.unique(category_ids).tolist():
+        rows = torch.nonzero(category_ids == c).flatten()
+        out[rows] = target_probs[rows].to(memory.dtype) @ memory[c * V : (c + 1) * V]
+    return out
+
+
 def vertex_contrastive_loss(
     pixel_features: torch.Tensor,
     category_ids: torch.Tensor,
@@ -133,6 +212,10 @@ def vertex_contrastive_loss(
     kappa: float = KAPPA,
 ) -> torch.Tensor:
     """Softmax cross-entropy of sampled pixel features against all vertex features.
+
+    ``logits = kappa * f @ normalize(vertex_features)^T`` over every slot of every
+    category (padded slots -inf), the target the row's own vertex, averaged over rows
+    (what ``F.cross_entropy`` gives), computed in blocks of :data:`LOSS_BLOCK_ROWS` rows.
 
     Args:
         pixel_features: (N, D) features sampled where the N visible vertices project.
@@ -148,11 +231,10 @@ def vertex_contrastive_loss(
     if pixel_features.shape[0] == 0:
         return vertex_features.sum() * 0.0
     C, V, D = vertex_features.shape
-    memory = F.normalize(vertex_features, dim=-1).reshape(C * V, D)
-    logits = kappa * (pixel_features @ memory.T)
-    logits = logits.masked_fill(~valid.reshape(1, C * V), float("-inf"))
-    target = category_ids * V + vertex_ids
-    return F.cross_entropy(logits, target)
+    memory = F.normalize(vertex_features, dim=-1).reshape(C * V, D).to(pixel_features.dtype)
+    penalty = torch.zeros(C * V, dtype=pixel_features.dtype).masked_fill(~valid.reshape(-1), float("-inf"))
+    return _BlockedContrastive.apply(pixel_features, memory, penalty, float(kappa), category_ids.long(),
+                                     vertex_ids.long(), None, V)
 
 
 def soft_vertex_targets(
@@ -221,13 +303,10 @@ def soft_contrastive_loss(
     if pixel_features.shape[0] == 0:
         return vertex_features.sum() * 0.0
     C, V, D = vertex_features.shape
-    memory = F.normalize(vertex_features, dim=-1).reshape(C * V, D)
-    logits = kappa * (pixel_features @ memory.T)
-    logits = logits.masked_fill(~valid.reshape(1, C * V), float("-inf"))
-    log_p = F.log_softmax(logits, dim=1).reshape(-1, C, V)
-    own = log_p[torch.arange(log_p.shape[0]), category_ids.long()]  # (N, V)
-    own = own.masked_fill(~valid[category_ids.long()], 0.0)  # 0 * -inf would be NaN
-    return -(target_probs.to(own.dtype) * own).sum(1).mean()
+    memory = F.normalize(vertex_features, dim=-1).reshape(C * V, D).to(pixel_features.dtype)
+    penalty = torch.zeros(C * V, dtype=pixel_features.dtype).masked_fill(~valid.reshape(-1), float("-inf"))
+    return _BlockedContrastive.apply(pixel_features, memory, penalty, float(kappa), category_ids.long(), None,
+                                     target_probs.detach(), V)
 
 
 def dice_loss(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:

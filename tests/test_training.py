@@ -142,3 +142,253 @@ def test_validation_during_training_logs_metrics_at_the_best_threshold(scenes, t
         assert [float(t) for t in v["val"]["by_t2"]] == list(VAL_THRESHOLDS)
         assert v["val"]["10deg0.5d"] == v["val"]["by_t2"][str(v["val"]["t2"])] == max(v["val"]["by_t2"].values())
         assert all(0.0 <= v["val"][k] <= 100.0 for k in ("NIoU25", "NIoU50", "10deg0.5d"))
+
+
+# ---------------------------------------------------------------------------------------------
+# The batched gather and the blocked loss against the previous per-object path
+
+
+def _legacy_losses(backend, vf, valid, batch, config, rng):
+    """The previous vertex losses: one grid_sample per object, dense logits (same row draws as compute_losses)."""
+    from lightproto.losses import dice_loss, sample_at_cells
+
+    fm = backend(torch.from_numpy(np.stack([a.image for a in batch])))
+    C, V, D = vf.shape
+    mem = torch.nn.functional.normalize(vf, dim=-1).reshape(C * V, D)
+    total = 0.0
+    for maps, cells_of, vis_of in ((fm.mean, "mean_cells", "mean_visible"),
+                                   (fm.instance, "instance_cells", "instance_visible")):
+        fs, ts = [], []
+        for b, a in enumerate(batch):
+            for o in range(len(a.category_ids)):
+                vid = np.flatnonzero(getattr(a, vis_of)[o])
+                if vid.size > config.max_vertices_per_object:
+                    vid = np.sort(rng.choice(vid, size=config.max_vertices_per_object, replace=False))
+                if vid.size:
+                    fs.append(sample_at_cells(maps[b], torch.from_numpy(getattr(a, cells_of)[o, vid])))
+                    ts.append(torch.from_numpy(int(a.category_ids[o]) * V + vid))
+        logits = (config.kappa * torch.cat(fs) @ mem.T).masked_fill(~valid.reshape(1, -1), float("-inf"))
+        total = total + 0.5 * torch.nn.functional.cross_entropy(logits, torch.cat(ts))
+    gm = torch.from_numpy(np.stack([a.mean_fg for a in batch]))
+    gi = torch.from_numpy(np.stack([a.instance_fg for a in batch]))
+    return total + 0.5 * (dice_loss(fm.fg_mean, gm) + dice_loss(fm.fg_instance, gi))
+
+
+def _batch_and_model(scenes, n_vertices=200):
+    from lightproto.features import build_backend
+
+    ds = NOCSDataset(scenes, camera=CAM.resized(320, 240))
+    backend = build_backend("conv", SMALL).train()
+    bank = PrototypeBank.default(feature_dim=backend.feature_dim, n_vertices=n_vertices)
+    batch = [annotate(ds[i], bank, backend.input_size, backend.stride) for i in range(2)]
+    vf = torch.nn.Parameter(torch.from_numpy(np.asarray(bank.features, np.float32).copy()))
+    return backend, bank, vf, torch.from_numpy(np.asarray(bank.valid).copy()), batch
+
+
+def test_compute_losses_equals_the_per_object_grid_sample_path_with_its_gradients(scenes):
+    from lightproto.training import compute_losses
+
+    backend, _, vf, valid, batch = _batch_and_model(scenes)
+    config = _config(scenes, max_vertices_per_object=40)  # under the cap for some objects, sampled for others
+    new = compute_losses(backend, vf, valid, batch, config, np.random.default_rng(5))["loss"]
+    params = [vf, *backend.trainable_parameters()]
+    g_new = torch.autograd.grad(new, params)
+    ref = _legacy_losses(backend, vf, valid, batch, config, np.random.default_rng(5))
+    g_ref = torch.autograd.grad(ref, params)
+    torch.testing.assert_close(new, ref, rtol=1e-5, atol=1e-5)
+    for a, b in zip(g_new, g_ref, strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-6)
+
+
+# ---------------------------------------------------------------------------------------------
+# Dense cell targets
+
+
+def test_cell_targets_match_a_brute_force_reference(scenes):
+    from lightproto.rasterize import rasterize
+    from lightproto.training import canonical_rotations
+    from lightproto.types import CATEGORIES
+
+    ds = NOCSDataset(scenes, camera=CAM.resized(320, 240))
+    bank = PrototypeBank.default(feature_dim=8, n_vertices=200)
+    checked = 0
+    for k in range(2):
+        sample = ds[k]
+        a = annotate(sample, bank, (128, 160), 4)
+        cam = sample.camera.resized(160, 128)
+        names = [CATEGORIES[int(c)] for c in sample.category_ids]
+        R = canonical_rotations(sample.rotations, names)
+        deforms = sample.sizes / bank.extents[a.category_ids]
+        for targets, deform in ((a.mean_targets, None), (a.instance_targets, deforms)):
+            # Brute force: each object rasterized alone; a cell belongs to an object iff only that object covers it.
+            alone = [rasterize(bank, a.category_ids[o : o + 1], R[o : o + 1], sample.translations[o : o + 1], cam.K,
+                               32, 40, 4, scales=sample.scales[o : o + 1],
+                               deformations=None if deform is None else deform[o : o + 1])
+                     for o in range(len(a.category_ids))]
+            cover = np.stack([r.object_index.reshape(-1) >= 0 for r in alone])
+            owner = np.where(cover.sum(0) == 1, cover.argmax(0), -1)
+            np.testing.assert_array_equal(targets.flat_index, np.flatnonzero(owner >= 0))
+            np.testing.assert_array_equal(targets.object_index, owner[targets.flat_index])
+            for n, (cell, o) in enumerate(zip(targets.flat_index, targets.object_index, strict=True)):
+                point = alone[o].points_obj.reshape(-1, 3)[cell]
+                np.testing.assert_allclose(targets.points[n], point, atol=1e-5)
+                c = a.category_ids[o]
+                d = np.linalg.norm(bank.vertices_padded[c][bank.valid[c]] - point, axis=1)
+                # The target vertex is a nearest vertex of the whole prototype (ties: duplicated edge vertices).
+                assert np.linalg.norm(bank.vertices_padded[c, targets.vertex_index[n]] - point) <= d.min() + 1e-6
+                checked += 1
+    assert checked > 200
+
+
+@pytest.mark.parametrize("targets", ["cells-hard", "cells-soft"])
+def test_cell_target_losses_are_finite_and_reach_vertex_features_and_backend(scenes, targets):
+    from lightproto.training import compute_losses
+
+    backend, bank, vf, valid, batch = _batch_and_model(scenes)
+    config = _config(scenes, targets=targets, max_cells_per_object=50)
+    verts = torch.from_numpy(np.asarray(bank.vertices_padded, np.float32).copy())
+    out = compute_losses(backend, vf, valid, batch, config, np.random.default_rng(0), verts)
+    assert all(torch.isfinite(v) for v in out.values())
+    out["loss"].backward()
+    assert vf.grad is not None and float(vf.grad.abs().sum()) > 0
+    assert torch.isfinite(vf.grad).all()
+    assert sum(float(p.grad.abs().sum()) for p in backend.head_mean.features.parameters()) > 0
+    with pytest.raises(InputError, match="prototype_vertices"):
+        compute_losses(backend, vf, valid, batch, _config(scenes, targets="cells-soft"), np.random.default_rng(0))
+
+
+def test_train_with_cell_targets_runs(scenes, tmp_path):
+    path = train(_config(scenes, iterations=2, targets="cells-soft", schedule="one-cycle"), tmp_path / "r",
+                 progress=False)
+    det = Detector.load(path)
+    assert det.meta["train_config"]["targets"] == "cells-soft"
+    lines = [json.loads(x) for x in (tmp_path / "r" / "train.jsonl").read_text().splitlines()]
+    assert all(np.isfinite(x["loss"]) for x in lines)
+
+
+# ---------------------------------------------------------------------------------------------
+# One schedule per run
+
+
+@pytest.mark.parametrize("schedule", ["cosine", "one-cycle"])
+def test_schedules_peak_decrease_and_end_at_eta_min(schedule):
+    lr, eta, warm, total = 2e-3, 2e-6, 30, 300
+    lrs = [lr_at(i, lr, eta, warm, total, schedule) for i in range(total + 5)]
+    assert max(lrs) == pytest.approx(lr) and lrs[warm] == pytest.approx(lr)
+    assert all(a <= b for a, b in zip(lrs[:warm], lrs[1 : warm + 1], strict=True))  # rising to the peak
+    assert all(a >= b for a, b in zip(lrs[warm:], lrs[warm + 1 :], strict=False))  # never re-heats after it
+    assert lrs[total] == pytest.approx(eta) and lrs[-1] == pytest.approx(eta)
+    mid = warm + (total - warm) // 2
+    assert lrs[mid] == pytest.approx(eta + (lr - eta) / 2)  # the cosine is at half height halfway
+
+
+def test_one_cycle_known_values():
+    # Warm-up: cosine ramp from lr / 25 (PyTorch OneCycleLR's div_factor) to lr.
+    assert lr_at(0, 1e-3, 0.0, 10, 100, "one-cycle") == pytest.approx(4e-5)
+    assert lr_at(5, 1e-3, 0.0, 10, 100, "one-cycle") == pytest.approx(0.5 * (4e-5 + 1e-3))
+    with pytest.raises(InputError, match="schedule"):
+        lr_at(0, 1e-3, 0.0, 10, 100, "step")
+    with pytest.raises(InputError, match="schedule"):
+        TrainConfig(data=("a",), schedule="linear")
+    with pytest.raises(InputError, match="targets"):
+        TrainConfig(data=("a",), targets="pixels")
+
+
+def test_resume_continues_the_same_schedule(scenes, tmp_path):
+    cfg = _config(scenes, iterations=5, schedule="one-cycle", warmup=2, checkpoint_every=1)
+    train(cfg, tmp_path / "split", progress=False, stop_at=2)
+    train(cfg, tmp_path / "split", resume=True, progress=False)
+    train(cfg, tmp_path / "whole", progress=False)
+
+    def lrs(run):
+        return {x["iteration"]: x["lr"] for x in map(json.loads, (tmp_path / run / "train.jsonl").read_text().splitlines())}
+
+    assert lrs("split") == lrs("whole")
+    assert list(lrs("whole")) == [1, 2, 3, 4, 5]
+
+
+# ---------------------------------------------------------------------------------------------
+# Process-wide state, resume checks
+
+
+def test_train_leaves_torch_global_rng_and_threads_as_they_were(scenes, tmp_path):
+    before_threads = torch.get_num_threads()
+    torch.manual_seed(1234)
+    state = torch.get_rng_state()
+    train(_config(scenes, iterations=1, threads=1 if before_threads != 1 else 2), tmp_path / "r", progress=False)
+    assert torch.get_num_threads() == before_threads
+    assert torch.equal(torch.get_rng_state(), state)
+
+
+@pytest.fixture(scope="module")
+def resumable(scenes, tmp_path_factory):
+    """A finished 1-iteration run written by the CLI, and the CLI arguments that resume it."""
+    from lightproto.cli import main
+
+    out = tmp_path_factory.mktemp("resumable")
+    args = ["train", "--data", str(scenes), "--out", str(out), "--backend-config", json.dumps(SMALL),
+            "--iterations", "1", "--batch-size", "2", "--n-vertices", "200", "--workers", "0", "--warmup", "1"]
+    assert main(args) == 0
+    return out, args
+
+
+def _resume_error(args, capsys, extra=()):
+    from lightproto.cli import main
+
+    capsys.readouterr()
+    code = main([*args, "--resume", *extra])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and err[0].startswith("error: "), err
+    return err[0]
+
+
+def _with_checkpoint(resumable, tmp_path, data: bytes):
+    import shutil
+
+    out, args = resumable
+    run = tmp_path / "run"
+    shutil.copytree(out, run)
+    (run / "checkpoint.pt").write_bytes(data)
+    return [*args[: args.index("--out") + 1], str(run), *args[args.index("--out") + 2 :]]
+
+
+def test_resume_refuses_empty_truncated_and_malicious_checkpoints_in_one_line(resumable, tmp_path, capsys):
+    import io
+    import os
+
+    good = (resumable[0] / "checkpoint.pt").read_bytes()
+    assert "empty, truncated" in _resume_error(_with_checkpoint(resumable, tmp_path / "a", b""), capsys)
+    assert "empty, truncated" in _resume_error(_with_checkpoint(resumable, tmp_path / "b", good[: len(good) // 2]),
+                                               capsys)
+    marker = tmp_path / "pwned"
+
+    class Payload:
+        def __reduce__(self):
+            return (os.system, (f"touch {marker}",))
+
+    buf = io.BytesIO()
+    torch.save({"backend": Payload()}, buf)
+    msg = _resume_error(_with_checkpoint(resumable, tmp_path / "c", buf.getvalue()), capsys)
+    assert "cannot be read" in msg and not marker.exists()
+    buf = io.BytesIO()
+    torch.save({"backend": {}}, buf)
+    assert "must hold" in _resume_error(_with_checkpoint(resumable, tmp_path / "d", buf.getvalue()), capsys)
+
+
+def test_resume_refuses_a_foreign_checkpoint_and_another_configuration(resumable, scenes, tmp_path, capsys):
+    import io
+
+    out, args = resumable
+    # Other settings than the checkpoint's run: named in the message.
+    msg = _resume_error(args, capsys, ["--lr", "0.01"])
+    assert "lr 0.0001 in the checkpoint, 0.01 now" in msg
+    msg = _resume_error(args, capsys, ["--n-vertices", "300"])
+    assert "n_vertices 200 in the checkpoint, 300 now" in msg
+    # A checkpoint of another architecture or vertex count whose config claims to be this run's.
+    ck = torch.load(out / "checkpoint.pt", weights_only=True)
+    for key, value in (("vertex_features", torch.zeros(6, 7, 64)),
+                       ("backend", {k: v[..., :1] for k, v in ck["backend"].items()})):
+        buf = io.BytesIO()
+        torch.save({**ck, key: value}, buf)
+        msg = _resume_error(_with_checkpoint(resumable, tmp_path / key, buf.getvalue()), capsys)
+        assert ("vertex features of shape" if key == "vertex_features" else "does not fit this model") in msg

@@ -23,7 +23,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--eta-min", type=float, default=1e-7)
     p.add_argument("--warmup", type=int, default=500)
     p.add_argument("--weight-decay", type=float, default=0.05)
+    p.add_argument("--schedule", default="cosine", choices=["cosine", "one-cycle"],
+                   help="learning-rate schedule: linear warm-up + cosine (official) or one-cycle; both anneal to "
+                   "--eta-min at --iterations, and --resume continues the same curve")
+    p.add_argument("--targets", default="vertices", choices=["vertices", "cells-hard", "cells-soft"],
+                   help="contrastive targets: visible vertices (paper) or every cell owned by one object, towards "
+                   "its nearest vertex (hard) or a Gaussian over vertices (soft)")
+    p.add_argument("--soft-sigma", type=float, default=0.05, help="cells-soft Gaussian sigma, fraction of the diagonal")
     p.add_argument("--max-vertices", type=int, default=256, help="visible vertices sampled per object (0 = all)")
+    p.add_argument("--max-cells", type=int, default=256, help="owned cells sampled per object, cell targets (0 = all)")
     p.add_argument("--n-vertices", type=int, default=1000, help="prototype vertices per category (paper 1000)")
     p.add_argument("--no-augment", action="store_true", help="switch the photometric augmentation off")
     p.add_argument("--seed", type=int, default=0)
@@ -63,6 +71,10 @@ def run(args: argparse.Namespace) -> int:
         warmup=args.warmup,
         weight_decay=args.weight_decay,
         max_vertices_per_object=args.max_vertices or None,
+        targets=args.targets,
+        soft_sigma=args.soft_sigma,
+        max_cells_per_object=args.max_cells or None,
+        schedule=args.schedule,
         n_vertices=args.n_vertices,
         augment=not args.no_augment,
         seed=args.seed,
