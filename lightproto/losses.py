@@ -267,10 +267,15 @@ def soft_vertex_targets(
     """
     with torch.no_grad():
         cats = category_ids.long()
-        d2 = (points.to(torch.float32)[:, None, :] - vertices.to(torch.float32)[cats]).square().sum(-1)  # (N, V)
-        logits = (-0.5 / float(sigma) ** 2) * d2
-        logits = logits.masked_fill(~valid[cats], float("-inf"))
-        return torch.softmax(logits, dim=1)
+        p = points.to(torch.float32)
+        out = torch.empty(p.shape[0], vertices.shape[1], dtype=torch.float32)
+        for c in torch.unique(cats).tolist():  # per category: |p|^2 + |v|^2 - 2 p.v, one product (no (N, V, 3) tensor)
+            rows = torch.nonzero(cats == c).flatten()
+            v = vertices[c].to(torch.float32)
+            d2 = torch.addmm(v.square().sum(1)[None], p[rows], v.T, alpha=-2.0).add_(p[rows].square().sum(1)[:, None])
+            logits = d2.clamp_(min=0.0).mul_(-0.5 / float(sigma) ** 2).masked_fill_(~valid[c][None], float("-inf"))
+            out[rows] = torch.softmax(logits, dim=1)
+        return out
 
 
 def soft_contrastive_loss(

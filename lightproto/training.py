@@ -9,12 +9,16 @@ One iteration (shared/PAPER_NOTES.md C):
    prototype (scaled by its metric scale) and instance prototype (stretched to its box)
    with the ground-truth pose, using the paper's occlusion rule (C.1): per vertex, where
    it lands on the feature map and whether it is visible; per cell, the union silhouette;
-3. the backend's mean and instance maps are sampled at the visible vertices and pulled
-   towards those vertices' features by the vMF contrastive loss (C.2, kappa = 1/0.07,
-   negatives: every other vertex of every category); the foreground maps are fitted to the
-   silhouettes by the dice loss (C.3); vertex features learn by back-propagation;
-4. AdamW (weight decay 0.05 on weights and vertex features), linear warm-up then cosine
-   from ``lr`` to ``eta_min`` (C.4).
+3. the backend's mean and instance maps are sampled at the visible vertices (one batched
+   bilinear gather) and pulled towards those vertices' features by the vMF contrastive
+   loss (C.2, kappa = 1/0.07, negatives: every other vertex of every category), or, with
+   ``targets="cells-hard"`` / ``"cells-soft"``, read at every cell owned by exactly one
+   object and pulled towards the vertex nearest to the cell's prototype point or a
+   Gaussian over vertices around it (docs/training.md); the foreground maps are fitted to
+   the silhouettes by the dice loss (C.3); vertex features learn by back-propagation;
+4. AdamW (weight decay 0.05 on weights and vertex features; frozen parameters get no
+   optimiser state), one planned schedule (:func:`lr_at`: a warm-up, then cosine from
+   ``lr`` to ``eta_min`` at ``iterations``; C.4) that ``resume`` continues.
 
 Ground-truth rotations of y-symmetric categories are canonicalised with
 :func:`~lightproto.geometry.align_rotation_y` (C.7) so that a symmetric object always
