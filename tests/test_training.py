@@ -301,7 +301,8 @@ def test_resume_continues_the_same_schedule(scenes, tmp_path):
     train(cfg, tmp_path / "whole", progress=False)
 
     def lrs(run):
-        return {x["iteration"]: x["lr"] for x in map(json.loads, (tmp_path / run / "train.jsonl").read_text().splitlines())}
+        lines = (tmp_path / run / "train.jsonl").read_text().splitlines()
+        return {x["iteration"]: x["lr"] for x in map(json.loads, lines)}
 
     assert lrs("split") == lrs("whole")
     assert list(lrs("whole")) == [1, 2, 3, 4, 5]
