@@ -393,3 +393,20 @@ def test_resume_refuses_a_foreign_checkpoint_and_another_configuration(resumable
         torch.save({**ck, key: value}, buf)
         msg = _resume_error(_with_checkpoint(resumable, tmp_path / key, buf.getvalue()), capsys)
         assert ("vertex features of shape" if key == "vertex_features" else "does not fit this model") in msg
+
+
+def test_param_groups_leave_out_frozen_parameters_whatever_the_backend_lists():
+    from lightproto.features import build_backend
+    from lightproto.training import _param_groups
+
+    backend = build_backend("conv", SMALL)
+    for p in backend.stem.parameters():
+        p.requires_grad_(False)
+    backend.trainable_parameters = lambda: list(backend.parameters())  # a backend that lists its frozen trunk too
+    vf = torch.nn.Parameter(torch.zeros(2, 3, 4))
+    groups = _param_groups(backend, vf, 0.05)
+    grouped = {id(p) for g in groups for p in g["params"]}
+    assert not grouped & {id(p) for p in backend.stem.parameters()}
+    assert id(vf) in grouped and all(g["params"] for g in groups)
+    n_trainable = sum(1 for p in backend.parameters() if p.requires_grad)
+    assert len(grouped) == n_trainable + 1
