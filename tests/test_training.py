@@ -410,3 +410,18 @@ def test_param_groups_leave_out_frozen_parameters_whatever_the_backend_lists():
     assert id(vf) in grouped and all(g["params"] for g in groups)
     n_trainable = sum(1 for p in backend.parameters() if p.requires_grad)
     assert len(grouped) == n_trainable + 1
+
+
+def test_resume_accepts_a_checkpoint_written_before_the_recipe_fields_existed(resumable, tmp_path):
+    import io
+
+    from lightproto.cli import main
+
+    out, args = resumable
+    ck = torch.load(out / "checkpoint.pt", weights_only=True)
+    old = {k: v for k, v in json.loads(ck["config"]).items()
+           if k not in ("targets", "soft_sigma", "max_cells_per_object", "schedule")}
+    buf = io.BytesIO()
+    torch.save({**ck, "config": json.dumps(old)}, buf)
+    run_args = _with_checkpoint(resumable, tmp_path, buf.getvalue())
+    assert main([*run_args, "--resume"]) == 0  # the missing fields count as their defaults
