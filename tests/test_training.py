@@ -425,3 +425,23 @@ def test_resume_accepts_a_checkpoint_written_before_the_recipe_fields_existed(re
     torch.save({**ck, "config": json.dumps(old)}, buf)
     run_args = _with_checkpoint(resumable, tmp_path, buf.getvalue())
     assert main([*run_args, "--resume"]) == 0  # the missing fields count as their defaults
+
+
+@pytest.mark.parametrize("targets", ["vertices", "cells-hard", "cells-soft"])
+def test_losses_of_a_batch_without_objects_are_finite(scenes, targets):
+    import dataclasses
+
+    from lightproto.training import CellTargets, compute_losses
+
+    backend, bank, vf, valid, batch = _batch_and_model(scenes)
+    V = bank.max_vertices
+    none = CellTargets.empty()
+    empty = [dataclasses.replace(a, category_ids=np.zeros(0, np.int64), mean_cells=np.zeros((0, V, 2), np.float32),
+                                 instance_cells=np.zeros((0, V, 2), np.float32), mean_visible=np.zeros((0, V), bool),
+                                 instance_visible=np.zeros((0, V), bool), mean_fg=np.zeros_like(a.mean_fg),
+                                 instance_fg=np.zeros_like(a.instance_fg), mean_targets=none, instance_targets=none)
+             for a in batch]
+    verts = torch.from_numpy(np.asarray(bank.vertices_padded, np.float32).copy())
+    out = compute_losses(backend, vf, valid, empty, _config(scenes, targets=targets), np.random.default_rng(0), verts)
+    assert float(out["contrast_mean"]) == 0.0 and all(torch.isfinite(v) for v in out.values())
+    out["loss"].backward()
