@@ -28,7 +28,8 @@ then evaluates every model on the same first ``--val-images`` validation images:
   that vertex and the cell's true prototype point, over owned cells of the right
   category, as a fraction of the box diagonal; **inliers**: share of the cells passed to
   the solver (foreground >= t1 and similarity >= t2) that lie on an object of the matched
-  category with a 3D error under 0.1 of the diagonal;
+  category with a 3D error under 0.1 of the diagonal ("-" when no cell reaches t2);
+  **to solver**: those cells per image;
 * detection: NIoU25 / NIoU50 / 10deg0.5d (UniDP protocol, scale-agnostic 6-class mean)
   at the similarity threshold t2 that maximises 10deg0.5d on these same images
   (``lightproto.evaluation.calibrate_similarity``; the same choice for every variant).
@@ -304,7 +305,8 @@ def cell_metrics(detector: Any, dataset: Any, n: int, t2: float) -> dict[str, fl
         "fg IoU": 100.0 * inter / max(union, 1),
         "right cat.": 100.0 * right / max(owned, 1),
         "med. 3D": float(np.median(all_err)) if all_err.size else float("nan"),
-        "inliers": 100.0 * inliers / max(passed, 1),
+        "inliers": 100.0 * inliers / passed if passed else float("nan"),  # undefined: no cell reaches t2
+        "cells to solver": passed / max(n, 1),
     }
 
 
@@ -324,7 +326,14 @@ def evaluate_model(path: Path, val: str, n: int) -> dict[str, float]:
     return {**cells, "t2": best, **{k: table[best][k] for k in ("NIoU25", "NIoU50", "10deg0.5d")}}
 
 
-TABLE_COLUMNS = ("fg IoU", "right cat.", "med. 3D", "inliers", "t2", "NIoU25", "NIoU50", "10deg0.5d")
+TABLE_COLUMNS = ("fg IoU", "right cat.", "med. 3D", "inliers", "cells to solver", "t2", "NIoU25", "NIoU50",
+                 "10deg0.5d")
+
+
+def _format(column: str, value: float) -> str:
+    if value != value:  # NaN: undefined
+        return "-"
+    return f"{value:.3f}" if column == "med. 3D" else f"{value:.2f}" if column == "t2" else f"{value:.1f}"
 
 
 def run_table(args: argparse.Namespace) -> None:
@@ -351,8 +360,7 @@ def run_table(args: argparse.Namespace) -> None:
     print("| variant | iterations | CPU s / it | train CPU s | " + " | ".join(TABLE_COLUMNS) + " |")
     print("|---|---:|---:|---:|" + "---:|" * len(TABLE_COLUMNS))
     for variant, row in results.items():
-        cells = [f"{row[c]:.3f}" if c == "med. 3D" else f"{row[c]:.2f}" if c == "t2" else f"{row[c]:.1f}"
-                 for c in TABLE_COLUMNS]
+        cells = [_format(c, row[c]) for c in TABLE_COLUMNS]
         print(f"| {variant} | {row['iterations']} | {row['CPU s / it']:.2f} | {row['train CPU s']:.0f} | "
               + " | ".join(cells) + " |")
 
