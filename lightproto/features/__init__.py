@@ -16,7 +16,10 @@ Built-in backends:
 * ``frozen``: frozen descriptors (OpenCV DAISY/SIFT + colour, or a frozen DINOv2 or any
   torch module) with a small trainable projection, no foreground head
   (:mod:`lightproto.features.frozen`);
-* ``conv``: a small CNN with FPN, trainable from scratch on a CPU (:mod:`lightproto.features.conv`).
+* ``conv``: a small CNN with FPN, trainable from scratch on a CPU (:mod:`lightproto.features.conv`);
+* ``mobilenet``: a frozen MobileNetV2 trunk pretrained on real photos (MediaPipe's Open Images V4
+  detector, shipped; or torchvision's ImageNet weights) with a trainable FPN decoder and the
+  ``conv`` heads (:mod:`lightproto.features.mobilenet`).
 
 ``solvers`` knows nothing of this package.
 """
@@ -29,6 +32,7 @@ from ..errors import InputError
 from .base import FeatureBackend, divisible_size, resample_cells
 from .conv import ConvBackend
 from .frozen import FrozenBackend, opencv_descriptors
+from .mobilenet import MobilenetBackend
 from .vit import VIT_PRESETS, VisionTransformer, ViTOptions, load_dinov2, to_dinov2_state_dict
 from .vit_adapter import VitAdapterBackend
 
@@ -41,6 +45,7 @@ __all__ = [
     "VitAdapterBackend",
     "FrozenBackend",
     "ConvBackend",
+    "MobilenetBackend",
     "VisionTransformer",
     "ViTOptions",
     "VIT_PRESETS",
@@ -80,7 +85,7 @@ def available_backends() -> list[str]:
 
     Example:
         >>> available_backends()
-        ['conv', 'frozen', 'vit-adapter']
+        ['conv', 'frozen', 'mobilenet', 'vit-adapter']
     """
     return sorted(_REGISTRY)
 
@@ -125,7 +130,7 @@ def build_backend(name: str, config: dict[str, Any] | None = None, **kwargs: Any
         >>> build_backend("resnet")
         Traceback (most recent call last):
         ...
-        lightproto.errors.InputError: name must be one of ['conv', 'frozen', 'vit-adapter'], got 'resnet'
+        lightproto.errors.InputError: name must be one of ['conv', 'frozen', 'mobilenet', 'vit-adapter'], got 'resnet'
     """
     cls = _lookup(name)
     if config is not None and not isinstance(config, dict):
@@ -133,6 +138,6 @@ def build_backend(name: str, config: dict[str, Any] | None = None, **kwargs: Any
     return cls.from_config(config, **kwargs)
 
 
-for _cls in (VitAdapterBackend, FrozenBackend, ConvBackend):
+for _cls in (VitAdapterBackend, FrozenBackend, ConvBackend, MobilenetBackend):
     register_backend(_cls)
 del _cls
