@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Convert the MobileNetV2 trunk of MediaPipe's SSD-MobileNetV2 (Open Images V4) to a torch state dict.
+r"""Convert the MobileNetV2 trunk of MediaPipe's SSD-MobileNetV2 (Open Images V4) to a torch state dict.
 
 The result is ``lightproto/models/mobilenet_v2_oidv4_trunk.pt``, the default trunk of the
 ``mobilenet`` feature backend (:mod:`lightproto.features.mobilenet`). This script is how that
@@ -32,7 +32,7 @@ Setup (a separate environment; the library does not need these packages)::
     python3 -m venv /work/venv-convert
     /work/venv-convert/bin/pip install numpy torch tflite ai-edge-litert scikit-image
     npm pack @mediapipe/objectron@0.4.1675468480          # -> mediapipe-objectron-0.4.1675468480.tgz
-    PYTHONPATH=. /work/venv-convert/bin/python tools/convert_mediapipe_ssd.py \\
+    PYTHONPATH=. /work/venv-convert/bin/python tools/convert_mediapipe_ssd.py \
         mediapipe-objectron-0.4.1675468480.tgz --out lightproto/models/mobilenet_v2_oidv4_trunk.pt
 
 The verification photos are scikit-image's sample photos (evaluation images; nothing is fitted
@@ -297,7 +297,7 @@ def verify(model: bytes, trunk_file: Path, outputs: dict[str, int], labels: list
         trunk.load_state_dict(load_trunk_state_dict(trunk_file))
         captured: dict[str, torch.Tensor] = {}
         for name, module in _hook_modules(trunk).items():
-            module.register_forward_hook(lambda _m, _i, o, name=name: captured.__setitem__(name, o.detach()))
+            module.register_forward_hook(lambda _m, _i, o, name=name, into=captured: into.__setitem__(name, o.detach()))
         for photo, img in _photos().items():
             x = img.astype(np.float32)[None] / 127.5 - 1.0  # MediaPipe's normalisation
             interp.set_tensor(inp["index"], x)

@@ -48,6 +48,8 @@ from __future__ import annotations
 
 import functools
 import os
+import pickle
+import zipfile
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -373,7 +375,7 @@ def load_trunk_state_dict(path: str | os.PathLike[str]) -> dict[str, torch.Tenso
     """
     try:
         blob = torch.load(os.fspath(path), map_location="cpu", weights_only=True)
-    except (OSError, RuntimeError, ValueError, EOFError) as exc:
+    except (OSError, RuntimeError, ValueError, EOFError, pickle.UnpicklingError, zipfile.BadZipFile) as exc:
         raise ModelError(f"cannot read a MobileNetV2 state dict from {os.fspath(path)!r}: {exc}") from None
     for key in ("state_dict", "model"):
         if isinstance(blob, dict) and isinstance(blob.get(key), dict):
@@ -533,11 +535,6 @@ class MobilenetBackend(FeatureBackend):
         o = options
         with seeded(o.seed):
             self.trunk = MobileNetV2Trunk(tf_same=o.padding == "tf-same")
-            channels = _feature_channels()
-            first_adapter = _N_FEATURES - o.adapter_blocks if o.adapter_rank else _N_FEATURES
-            self.adapters = nn.ModuleDict(
-                {str(i): _Adapter(channels[i], o.adapter_rank) for i in range(first_adapter, _N_FEATURES)}
-            )
             levels = [lv for lv in _LEVELS if lv[0] >= o.output_stride]
             self.laterals = nn.ModuleList([nn.Conv2d(c, o.fpn_dim, 1) for _, _, c in levels])
             self.head_mean = _Head(o.fpn_dim, o.head_dim, o.feature_dim, o.norm)
@@ -548,6 +545,12 @@ class MobilenetBackend(FeatureBackend):
                         nn.init.kaiming_normal_(c.weight, mode="fan_out", nonlinearity="relu")
                         if c.bias is not None:
                             nn.init.zeros_(c.bias)
+            # after the decoder, so that adding adapters leaves the decoder's initial weights as they were
+            channels = _feature_channels()
+            first_adapter = _N_FEATURES - o.adapter_blocks if o.adapter_rank else _N_FEATURES
+            self.adapters = nn.ModuleDict(
+                {str(i): _Adapter(channels[i], o.adapter_rank) for i in range(first_adapter, _N_FEATURES)}
+            )
         if o.trunk_weights == "oidv4":
             self.trunk.load_state_dict(_oidv4_trunk())
         frozen = _N_FEATURES - o.finetune_blocks
@@ -639,4 +642,3 @@ class MobilenetBackend(FeatureBackend):
         f_m, fg_m = self.head_mean(p)
         f_i, fg_i = self.head_instance(p)
         return FeatureMaps(normalize_features(f_m), normalize_features(f_i), fg_m, fg_i, self.stride)
-

@@ -39,6 +39,9 @@ CASES = {
     ),
     "frozen-dinov2": ("frozen", {"source": "dinov2", "vit": "vit-micro14", "input_size": [56, 84], "output_stride": 7}),
     "frozen-module": ("frozen", {"source": "module", "module_stride": 8, "module_channels": 5, "input_size": [64, 96]}),
+    "mobilenet-oidv4": ("mobilenet", {"input_size": [64, 96]}),
+    "mobilenet-adapters-s8": ("mobilenet", {"input_size": [64, 96], "output_stride": 8, "adapter_rank": 4,
+                                            "adapter_blocks": 2, "finetune_blocks": 1, "norm": "batch"}),
     "vit-micro": ("vit-adapter", {"preset": "micro", "input_size": [56, 84]}),
     "vit-frozen-adapters": (
         "vit-adapter",

@@ -137,10 +137,10 @@ def test_options_from_dict_rejects_unknown_and_converts_lists():
 
 
 def test_registry_names_and_errors():
-    assert available_backends() == ["conv", "frozen", "vit-adapter"]
+    assert available_backends() == ["conv", "frozen", "mobilenet", "vit-adapter"]
     assert backend_presets("vit-adapter") == ["micro", "paper", "small", "tiny"]
     assert backend_presets("frozen") == ["dinov2-vitb14", "dinov2-vits14", "opencv", "opencv-sift"]
-    with pytest.raises(InputError, match=r"\['conv', 'frozen', 'vit-adapter'\]"):
+    with pytest.raises(InputError, match=r"\['conv', 'frozen', 'mobilenet', 'vit-adapter'\]"):
         build_backend("dino")
     with pytest.raises(InputError, match="preset"):
         build_backend("conv", {"preset": "huge"})
@@ -196,7 +196,8 @@ def test_custom_backend_registers_and_builds():
     "name, preset",
     [("vit-adapter", p) for p in ("paper", "small", "tiny", "micro")]
     + [("frozen", p) for p in ("opencv", "opencv-sift", "dinov2-vits14", "dinov2-vitb14")]
-    + [("conv", p) for p in ("tiny", "small", "base")],
+    + [("conv", p) for p in ("tiny", "small", "base")]
+    + [("mobilenet", p) for p in ("oidv4", "oidv4-s8", "oidv4-finetune", "oidv4-adapters", "torchvision")],
 )
 def test_every_preset_resolves_to_a_complete_json_config(name, preset):
     """Config resolution only (no weights built): JSON round trip gives the same options, preset pinned."""
