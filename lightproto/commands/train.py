@@ -16,7 +16,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="sampling weight per dataset (default: by size); the paper's mix is 1 real : 3 synthetic")
     p.add_argument("--out", required=True, help="output folder (train.jsonl, checkpoint.pt, model.pt)")
     p.add_argument("--backend", default="conv", help="feature backend: conv, frozen, mobilenet, vit-adapter")
-    p.add_argument("--backend-config", default='{"preset": "small"}', help="backend configuration as JSON")
+    p.add_argument("--backend-config", default="{}", help="backend configuration as JSON (default: its default preset)")
     p.add_argument("--iterations", type=int, default=10000)
     p.add_argument("--batch-size", type=int, default=8)
     p.add_argument("--lr", type=float, default=1e-4)

@@ -590,10 +590,11 @@ class MobilenetBackend(FeatureBackend):
         symmetric padding); its ``trunk_weights`` becomes "torchvision".
 
         Raises:
+            InputError: if ``path`` is not an existing file.
             ModelError: if the file does not hold a torchvision MobileNetV2 1.0 trunk.
         """
         if not Path(path).is_file():
-            raise ModelError(f"trunk_weights must be 'oidv4', 'torchvision', None or an existing .pth, got {path!r}")
+            raise InputError(f"trunk_weights must be 'oidv4', 'torchvision', None or an existing .pth, got {path!r}")
         sd = load_trunk_state_dict(path)
         cfg = {"preset": "torchvision", **dict(config or {}), "trunk_weights": "torchvision"}
         options, preset = cls.options_from_config(cfg)

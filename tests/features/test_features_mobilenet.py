@@ -208,7 +208,7 @@ def test_torchvision_file_loads_with_classifier_and_prefix(tmp_path):
 
 
 def test_trunk_loading_errors(tmp_path):
-    with pytest.raises(ModelError, match="existing"):
+    with pytest.raises(InputError, match="existing"):
         build_backend("mobilenet", {**SMALL, "trunk_weights": str(tmp_path / "none.pth")})
     junk = tmp_path / "junk.pth"
     junk.write_bytes(b"not torch")
@@ -377,7 +377,7 @@ def test_config_round_trip_and_presets():
         assert p == preset and options.input_size == (288, 384)
     assert MobilenetBackend.options_from_config({"preset": "torchvision"})[0].padding == "symmetric"
     for bad in ({"trunk_weights": "imagenet"}, {"padding": "valid"}, {"finetune_blocks": 20}, {"input_size": [16, 64]}):
-        with pytest.raises((InputError, ModelError)):
+        with pytest.raises(InputError):
             build_backend("mobilenet", bad)
 
 
