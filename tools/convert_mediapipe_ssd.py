@@ -25,12 +25,14 @@ Steps:
    loss), BatchNorm vectors as float32;
 5. verify: run the LiteRT interpreter with ``experimental_preserve_all_tensors=True`` and the
    torch trunk (TF SAME padding) read back from the written file on real photos, and print the
-   largest relative error ``max |torch - tflite| / max |tflite|`` of every stage's convs.
+   largest relative error ``max |torch - tflite| / max |tflite|`` of every stage's convs; and, if
+   torchvision is installed, that its ``mobilenet_v2`` loads the file strictly and computes the same
+   ``features`` as lightproto's trunk with symmetric padding.
 
 Setup (a separate environment; the library does not need these packages)::
 
     python3 -m venv /work/venv-convert
-    /work/venv-convert/bin/pip install numpy torch tflite ai-edge-litert scikit-image
+    /work/venv-convert/bin/pip install numpy torch tflite ai-edge-litert scikit-image  # (+ torchvision: optional)
     npm pack @mediapipe/objectron@0.4.1675468480          # -> mediapipe-objectron-0.4.1675468480.tgz
     PYTHONPATH=. /work/venv-convert/bin/python tools/convert_mediapipe_ssd.py \
         mediapipe-objectron-0.4.1675468480.tgz --out lightproto/models/mobilenet_v2_oidv4_trunk.pt
@@ -322,6 +324,30 @@ def verify(model: bytes, trunk_file: Path, outputs: dict[str, int], labels: list
     return worst
 
 
+def check_torchvision(trunk_file: Path) -> None:
+    """Check the layout claim against torchvision, if it is installed.
+
+    torchvision's ``mobilenet_v2`` must load the file strictly, and its ``features`` must compute
+    what lightproto's trunk with symmetric padding computes.
+    """
+    try:
+        import torchvision
+    except ImportError:
+        print("torchvision not installed: the torchvision cross-check is skipped")
+        return
+    tv = torchvision.models.mobilenet_v2(weights=None).eval()
+    sd = load_trunk_state_dict(trunk_file)
+    head = {k: v for k, v in tv.state_dict().items() if k.startswith("classifier.")}
+    tv.load_state_dict({**sd, **head}, strict=True)
+    ours = MobileNetV2Trunk(tf_same=False).eval()
+    ours.load_state_dict(sd)
+    x = torch.rand(1, 3, 96, 128, generator=torch.Generator().manual_seed(0)) * 2 - 1
+    with torch.no_grad():
+        a, b = tv.features(x), ours(x)
+    err = float((a - b).abs().max() / a.abs().max())
+    print(f"torchvision {torchvision.__version__} mobilenet_v2 loads the file (strict); features vs ours: {err:.1e}")
+
+
 def _print_top_classes(interp: Any, labels: list[str]) -> None:
     """The SSD's best classes on the photo (sanity check that the interpreter runs the real model)."""
     names = {d["name"]: d["index"] for d in interp.get_output_details()}
@@ -359,6 +385,7 @@ def main(argv: list[str] | None = None) -> int:
     log.info("%s: sha256 %s", args.out.name, sha256(args.out.read_bytes()))
     if args.no_verify:
         return 0
+    check_torchvision(args.out)
     worst = verify(model, args.out, outputs, labels)
     if worst > args.tolerance:
         print(f"FAILED: {worst:.2e} > {args.tolerance:.0e}", file=sys.stderr)
