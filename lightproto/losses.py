@@ -28,6 +28,7 @@ __all__ = [
     "soft_vertex_targets",
     "soft_contrastive_loss",
     "dice_loss",
+    "foreground_bce_loss",
     "KAPPA",
 ]
 
@@ -331,3 +332,26 @@ def dice_loss(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     num = 2.0 * (p * g).sum(1) + 1.0
     den = p.sum(1) + g.sum(1) + 1.0
     return (1.0 - num / den).mean()
+
+
+def foreground_bce_loss(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """Per-cell binary cross-entropy of foreground maps, mean over all cells of the batch.
+
+    The dice loss alone barely teaches the foreground heads on an image without objects: there
+    it is ``1 - 1 / (sum(p) + 1)``, whose gradient ``1 / (sum(p) + 1) ** 2`` per cell vanishes
+    exactly when much of the image is wrongly predicted foreground (2e-6 per cell at 700 cells).
+    The cross-entropy's gradient per cell does not depend on the rest of the image.
+
+    Args:
+        pred: (B, h, w) foreground in [0, 1] (sigmoid outputs).
+        target: (B, h, w) {0, 1} mask.
+
+    Returns:
+        scalar tensor, nats per cell (``log`` terms clamped at -100, as torch's BCE does).
+
+    Example:
+        >>> p = torch.tensor([[[0.5, 0.5]]])
+        >>> round(float(foreground_bce_loss(p, torch.tensor([[[1.0, 0.0]]]))), 6)  # ln 2
+        0.693147
+    """
+    return F.binary_cross_entropy(pred, target.to(pred.dtype))

@@ -54,6 +54,7 @@ from .geometry import align_rotation_y
 from .losses import (
     KAPPA,
     dice_loss,
+    foreground_bce_loss,
     gather_bilinear,
     gather_cells,
     soft_contrastive_loss,
@@ -110,6 +111,10 @@ class TrainConfig:
         weight_decay: AdamW weight decay on weights and vertex features (paper 0.05).
         kappa: logit scale of the contrastive loss.
         mask_weight: weight of the dice loss (paper 1.0).
+        fg_bce_weight: weight of a per-cell binary cross-entropy on the foreground maps, beside
+            the dice loss (0 = the paper's dice only). Needed when the data holds images without
+            objects (``lightproto synth --negatives``): on those the dice gradient vanishes
+            (:func:`~lightproto.losses.foreground_bce_loss`).
         max_vertices_per_object: visible vertices sampled per object and branch (bounds
             memory; None = all); ``targets="vertices"`` only.
         targets: what the contrastive loss is trained on (:data:`TARGETS`): ``"vertices"``,
@@ -153,6 +158,7 @@ class TrainConfig:
     weight_decay: float = 0.05
     kappa: float = KAPPA
     mask_weight: float = 1.0
+    fg_bce_weight: float = 0.0
     max_vertices_per_object: int | None = 256
     targets: str = "vertices"
     soft_sigma: float = 0.05
@@ -189,6 +195,7 @@ class TrainConfig:
         check_range("weight_decay", self.weight_decay, 0.0, None)
         check_range("kappa", self.kappa, 0.0, None, low_open=True)
         check_range("mask_weight", self.mask_weight, 0.0, None)
+        check_range("fg_bce_weight", self.fg_bce_weight, 0.0, None)
         if self.max_vertices_per_object is not None:
             check_range("max_vertices_per_object", self.max_vertices_per_object, 1, None, integer=True)
         if self.targets not in TARGETS:
@@ -568,7 +575,8 @@ def compute_losses(
 
     Returns:
         ``contrast_mean``, ``contrast_instance``, ``dice_mean`` and ``dice_instance`` (when the
-        backend has foreground maps and ``mask_weight > 0``) and their total ``loss``.
+        backend has foreground maps and ``mask_weight > 0``), ``bce_mean`` and ``bce_instance``
+        (foreground maps and ``fg_bce_weight > 0``) and their total ``loss``.
     """
     images = torch.from_numpy(np.stack([a.image for a in batch]))
     fm = backend(images)
@@ -584,6 +592,12 @@ def compute_losses(
         out["dice_mean"] = dice_loss(fm.fg_mean, gm)
         out["dice_instance"] = dice_loss(fm.fg_instance, gi)
         loss = loss + config.mask_weight * 0.5 * (out["dice_mean"] + out["dice_instance"])
+    if fm.fg_mean is not None and fm.fg_instance is not None and config.fg_bce_weight > 0:
+        gm = torch.from_numpy(np.stack([a.mean_fg for a in batch]))
+        gi = torch.from_numpy(np.stack([a.instance_fg for a in batch]))
+        out["bce_mean"] = foreground_bce_loss(fm.fg_mean, gm)
+        out["bce_instance"] = foreground_bce_loss(fm.fg_instance, gi)
+        loss = loss + config.fg_bce_weight * 0.5 * (out["bce_mean"] + out["bce_instance"])
     out["loss"] = loss
     return out
 

@@ -3,6 +3,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 import torch
 
 from lightproto.losses import KAPPA, dice_loss, sample_at_cells, vertex_contrastive_loss
@@ -162,3 +163,23 @@ def test_soft_vertex_targets_are_the_normalised_gaussian_over_the_own_category()
         w = [math.exp(-np.sum((points[n] - vertices[c, k]) ** 2) / (2 * sigma**2)) if valid[c, k] else 0.0
              for k in range(5)]
         np.testing.assert_allclose(q[n], np.array(w) / sum(w), rtol=1e-5, atol=1e-7)
+
+
+def test_foreground_bce_teaches_an_object_free_image_where_dice_does_not():
+    from lightproto.losses import dice_loss, foreground_bce_loss
+
+    # an image without objects, 700 of its 6912 cells wrongly predicted as foreground (p = 0.9)
+    p = torch.full((1, 72, 96), 0.01)
+    p.view(-1)[:700] = 0.9
+    p.requires_grad_(True)
+    g = torch.zeros(1, 72, 96)
+    dice_loss(p, g).backward()
+    dice_grad = float(p.grad.view(-1)[0])
+    p.grad = None
+    foreground_bce_loss(p, g).backward()
+    bce_grad = float(p.grad.view(-1)[0])
+    assert 0 < dice_grad < 3e-6  # 1 / (sum p + 1) ** 2 = 1 / 700.7 ** 2
+    assert bce_grad == pytest.approx(1 / (0.1 * 6912), rel=1e-4)  # d/dp of -log(1 - p), mean over cells
+    # and a correct map costs (almost) nothing
+    assert float(foreground_bce_loss(torch.full((1, 4, 4), 1e-6), torch.zeros(1, 4, 4))) < 1e-5
+

@@ -445,3 +445,20 @@ def test_losses_of_a_batch_without_objects_are_finite(scenes, targets):
     out = compute_losses(backend, vf, valid, empty, _config(scenes, targets=targets), np.random.default_rng(0), verts)
     assert float(out["contrast_mean"]) == 0.0 and all(torch.isfinite(v) for v in out.values())
     out["loss"].backward()
+
+
+def test_fg_bce_weight_adds_the_foreground_bce_to_the_total(scenes):
+    from lightproto.losses import foreground_bce_loss
+    from lightproto.training import compute_losses
+
+    backend, _, vf, valid, batch = _batch_and_model(scenes)
+    plain = compute_losses(backend, vf, valid, batch, _config(scenes), np.random.default_rng(5))
+    assert "bce_mean" not in plain  # the paper's losses only, by default
+    out = compute_losses(backend, vf, valid, batch, _config(scenes, fg_bce_weight=2.0), np.random.default_rng(5))
+    fm = backend(torch.from_numpy(np.stack([a.image for a in batch])))
+    expected = foreground_bce_loss(fm.fg_mean, torch.from_numpy(np.stack([a.mean_fg for a in batch])))
+    torch.testing.assert_close(out["bce_mean"], expected, rtol=1e-5, atol=1e-6)
+    torch.testing.assert_close(out["loss"], plain["loss"] + (out["bce_mean"] + out["bce_instance"]),
+                               rtol=1e-5, atol=1e-5)
+    with pytest.raises(InputError, match="fg_bce_weight"):
+        _config(scenes, fg_bce_weight=-1.0)

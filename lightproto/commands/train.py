@@ -32,6 +32,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--soft-sigma", type=float, default=0.05, help="cells-soft Gaussian sigma, fraction of the diagonal")
     p.add_argument("--max-vertices", type=int, default=256, help="visible vertices sampled per object (0 = all)")
     p.add_argument("--max-cells", type=int, default=256, help="owned cells sampled per object, cell targets (0 = all)")
+    p.add_argument("--fg-bce-weight", type=float, default=0.0,
+                   help="weight of a per-cell BCE on the foreground maps beside the dice loss (0 = paper); use it "
+                   "with object-free images (synth --negatives), on which the dice gradient vanishes")
     p.add_argument("--n-vertices", type=int, default=1000, help="prototype vertices per category (paper 1000)")
     p.add_argument("--no-augment", action="store_true", help="switch the photometric augmentation off")
     p.add_argument("--seed", type=int, default=0)
@@ -74,6 +77,7 @@ def run(args: argparse.Namespace) -> int:
         targets=args.targets,
         soft_sigma=args.soft_sigma,
         max_cells_per_object=args.max_cells or None,
+        fg_bce_weight=args.fg_bce_weight,
         schedule=args.schedule,
         n_vertices=args.n_vertices,
         augment=not args.no_augment,
