@@ -586,18 +586,15 @@ def compute_losses(
             maps, batch, branch, vertex_features, valid, config, rng, prototype_vertices
         )
     loss = 0.5 * (out["contrast_mean"] + out["contrast_instance"])
-    if fm.fg_mean is not None and fm.fg_instance is not None and config.mask_weight > 0:
+    if fm.fg_mean is not None and fm.fg_instance is not None and (config.mask_weight > 0 or config.fg_bce_weight > 0):
         gm = torch.from_numpy(np.stack([a.mean_fg for a in batch]))
         gi = torch.from_numpy(np.stack([a.instance_fg for a in batch]))
-        out["dice_mean"] = dice_loss(fm.fg_mean, gm)
-        out["dice_instance"] = dice_loss(fm.fg_instance, gi)
-        loss = loss + config.mask_weight * 0.5 * (out["dice_mean"] + out["dice_instance"])
-    if fm.fg_mean is not None and fm.fg_instance is not None and config.fg_bce_weight > 0:
-        gm = torch.from_numpy(np.stack([a.mean_fg for a in batch]))
-        gi = torch.from_numpy(np.stack([a.instance_fg for a in batch]))
-        out["bce_mean"] = foreground_bce_loss(fm.fg_mean, gm)
-        out["bce_instance"] = foreground_bce_loss(fm.fg_instance, gi)
-        loss = loss + config.fg_bce_weight * 0.5 * (out["bce_mean"] + out["bce_instance"])
+        for name, fg_loss, weight in (("dice", dice_loss, config.mask_weight),
+                                      ("bce", foreground_bce_loss, config.fg_bce_weight)):
+            if weight > 0:
+                out[f"{name}_mean"] = fg_loss(fm.fg_mean, gm)
+                out[f"{name}_instance"] = fg_loss(fm.fg_instance, gi)
+                loss = loss + weight * 0.5 * (out[f"{name}_mean"] + out[f"{name}_instance"])
     out["loss"] = loss
     return out
 
