@@ -134,6 +134,16 @@ def gather_cells(maps: torch.Tensor, flat_index: torch.Tensor) -> torch.Tensor:
 LOSS_BLOCK_ROWS = 1024
 
 
+def _memory_and_penalty(
+    vertex_features: torch.Tensor, valid: torch.Tensor, dtype: torch.dtype
+) -> tuple[torch.Tensor, torch.Tensor, int]:
+    """(C * V, D) unit vertex features, the (C * V,) logit penalty (-inf on padded slots) and V."""
+    C, V, D = vertex_features.shape
+    memory = F.normalize(vertex_features, dim=-1).reshape(C * V, D).to(dtype)
+    penalty = torch.zeros(C * V, dtype=dtype).masked_fill(~valid.reshape(-1), float("-inf"))
+    return memory, penalty, V
+
+
 class _BlockedContrastive(torch.autograd.Function):
     """Mean softmax cross-entropy ``logsumexp(kappa f M^T + penalty) - kappa f . t`` over rows, in blocks.
 
@@ -231,9 +241,7 @@ def vertex_contrastive_loss(
     """
     if pixel_features.shape[0] == 0:
         return vertex_features.sum() * 0.0
-    C, V, D = vertex_features.shape
-    memory = F.normalize(vertex_features, dim=-1).reshape(C * V, D).to(pixel_features.dtype)
-    penalty = torch.zeros(C * V, dtype=pixel_features.dtype).masked_fill(~valid.reshape(-1), float("-inf"))
+    memory, penalty, V = _memory_and_penalty(vertex_features, valid, pixel_features.dtype)
     return _BlockedContrastive.apply(pixel_features, memory, penalty, float(kappa), category_ids.long(),
                                      vertex_ids.long(), None, V)
 
@@ -308,9 +316,7 @@ def soft_contrastive_loss(
     """
     if pixel_features.shape[0] == 0:
         return vertex_features.sum() * 0.0
-    C, V, D = vertex_features.shape
-    memory = F.normalize(vertex_features, dim=-1).reshape(C * V, D).to(pixel_features.dtype)
-    penalty = torch.zeros(C * V, dtype=pixel_features.dtype).masked_fill(~valid.reshape(-1), float("-inf"))
+    memory, penalty, V = _memory_and_penalty(vertex_features, valid, pixel_features.dtype)
     return _BlockedContrastive.apply(pixel_features, memory, penalty, float(kappa), category_ids.long(), None,
                                      target_probs.detach(), V)
 
