@@ -486,7 +486,7 @@ class Detector:
 
         ``spent`` accumulates the seconds of the ``pose6d`` and ``refine9d`` stages.
         """
-        from .solvers import extract_instances, refine_9d, suppress_duplicates
+        from .solvers import extract_instances, suppress_duplicates
 
         o = self.options
         K = camera.K
@@ -495,21 +495,13 @@ class Detector:
         spent["pose6d"] += time.perf_counter() - t0
         name = self.bank.categories[m.category_id]
         extent = np.asarray(self.bank.extents[m.category_id], dtype=np.float64)
-        claimed = np.zeros(len(m), dtype=np.int64)
-        for hyp in hyps:
-            claimed += hyp.inliers
+        t0 = time.perf_counter()
+        poses = _refined_poses(m, K, hyps, ropts) if o.refine else [(h.rotation, h.translation, np.ones(3), False)
+                                                                   for h in hyps]
+        spent["refine9d"] += time.perf_counter() - t0
         dets: list[Detection] = []
         centres = []
-        for hyp in hyps:
-            t0 = time.perf_counter()
-            R, t, d, refined = hyp.rotation, hyp.translation, np.ones(3), False
-            if o.refine:
-                # This instance's points and the unclaimed ones; refine_9d selects by residual.
-                own = ((claimed - hyp.inliers) == 0) & m.instance_valid
-                if np.count_nonzero(own) >= ropts.min_points:
-                    r9 = refine_9d(m.points2d[own], m.points3d_instance[own], K, R, t, ropts)
-                    R, t, d, refined = r9.rotation, r9.translation, r9.deformation, r9.refined
-            spent["refine9d"] += time.perf_counter() - t0
+        for hyp, (R, t, d, refined) in zip(hyps, poses, strict=True):
             size = d * extent
             k = float(np.linalg.norm(size))
             inl_pix = m.points2d[hyp.inliers]
@@ -535,6 +527,34 @@ class Detector:
         # Two 6D models of one instance can converge to the same 9D pose: keep the better one.
         keep = suppress_duplicates(centres, [x.num_inliers for x in dets]) if dets else []
         return [dets[i] for i in keep]
+
+
+def _refined_poses(
+    m: CategoryMatches, K: F64, hyps: Sequence[Any], ropts: RefineOptions
+) -> list[tuple[F64, F64, F64, bool]]:
+    """``(R, t, deformation, refined)`` of each 6D hypothesis after the 9D refinement.
+
+    Each instance is refined on its own points and the unclaimed ones (``refine_9d``
+    selects among them by residual), all instances of the category in one vectorised
+    :func:`~lightproto.solvers.refine_9d_many`; one with fewer usable points keeps its 6D pose.
+    """
+    from .solvers import refine_9d_many
+
+    out = [(h.rotation, h.translation, np.ones(3), False) for h in hyps]
+    claimed = np.zeros(len(m), dtype=np.int64)
+    for hyp in hyps:
+        claimed += hyp.inliers
+    own = [((claimed - h.inliers) == 0) & m.instance_valid for h in hyps]
+    todo = [i for i, mask in enumerate(own) if np.count_nonzero(mask) >= ropts.min_points]
+    if not todo:
+        return out
+    refined = refine_9d_many(
+        m.points2d, m.points3d_instance, K, [hyps[i].rotation for i in todo], [hyps[i].translation for i in todo],
+        np.stack([own[i] for i in todo]), ropts,
+    )
+    for i, r9 in zip(todo, refined, strict=True):
+        out[i] = (r9.rotation, r9.translation, r9.deformation, r9.refined)
+    return out
 
 
 def _image_box(det: Detection, K: F64, camera: Camera) -> F64:

@@ -40,7 +40,7 @@ from .pose import (
     polish_pose,
     reprojection_errors,
 )
-from .refine import Refined9D, RefineOptions, refine_9d
+from .refine import Refined9D, RefineOptions, refine_9d, refine_9d_many
 
 __all__ = [
     "PoseSolver",
@@ -66,4 +66,5 @@ __all__ = [
     "RefineOptions",
     "Refined9D",
     "refine_9d",
+    "refine_9d_many",
 ]

@@ -7,8 +7,16 @@ import pytest
 
 from lightproto.errors import InputError
 from lightproto.geometry import rotation_angle_deg
-from lightproto.solvers import Refined9D, RefineOptions, get_solver, refine_9d
-from lightproto.solvers.refine import _ASPECT_BASIS, _chain, _project
+from lightproto.solvers import Refined9D, RefineOptions, get_solver, refine_9d, refine_9d_many
+from lightproto.solvers.refine import (
+    _ASPECT_BASIS,
+    _aspect_stage,
+    _Batch,
+    _pose_stage,
+    _project,
+    _rotate,
+    _so3_exp,
+)
 from lightproto.testing import SceneOptions, make_scene
 
 EXACT = RefineOptions(deformation_prior=None)
@@ -95,19 +103,61 @@ def test_refine_after_extraction_improves_rotation():
     assert rotation_angle_deg(r.rotation, g.rotation) < rotation_angle_deg(h.rotation, g.rotation)
 
 
-def test_projection_jacobian_matches_finite_differences():
+def test_stage_jacobians_match_finite_differences():
+    # both stages' analytic Jacobians (left rotation perturbation, aspect, prior) against central differences
     rng = np.random.default_rng(0)
     K = np.array([[500.0, 2.0, 320.0], [0.0, 510.0, 240.0], [0.0, 0.0, 1.0]])
-    pc = rng.uniform([-0.5, -0.5, 2.0], [0.5, 0.5, 3.0], (5, 3))
-    D = rng.normal(size=(5, 3, 4))  # d pc / d params
-    J = _chain(pc, K, D)
+    v = rng.uniform(-0.5, 0.5, (2, 5, 3))
+    R = np.stack([_so3_exp(rng.normal(size=(1, 3)))[0] for _ in range(2)])
+    t = np.array([[0.1, -0.2, 3.0], [0.0, 0.3, 2.5]])
+    a = rng.normal(scale=0.1, size=(2, 2))
+    pc = _rotate(R, v * np.exp(a @ _ASPECT_BASIS.T)[:, None, :]) + t[:, None, :]
+    q = _project(pc, K) + rng.normal(size=(2, 5, 2))
+    batch = _Batch(q, v, np.ones((2, 10)), np.array([3.0, 5.0]))
+    idx = np.arange(2)
     h = 1e-6
-    for j in range(4):
-        num = (_project(pc + h * D[:, :, j], K) - _project(pc - h * D[:, :, j], K)).ravel() / (2 * h)
-        np.testing.assert_allclose(J[:, j], num, rtol=1e-6, atol=1e-6)
+    for (fun, retract), state in (
+        (_aspect_stage(batch, K, R, t), (a,)),
+        (_pose_stage(batch, K, True), (R, t, a)),
+        (_pose_stage(batch, K, False), (R, t, a)),
+    ):
+        _, JT = fun(state, idx)
+        for j in range(JT.shape[1]):
+            e = np.zeros((2, JT.shape[1]))
+            e[:, j] = h
+            num = (fun(retract(state, e), idx)[0] - fun(retract(state, -e), idx)[0]) / (2 * h)
+            np.testing.assert_allclose(JT[:, j], num, rtol=1e-5, atol=1e-5)
     # the aspect basis spans the zero-sum log-deformations, orthonormally
     np.testing.assert_allclose(_ASPECT_BASIS.T @ _ASPECT_BASIS, np.eye(2), atol=1e-12)
     np.testing.assert_allclose(_ASPECT_BASIS.sum(axis=0), 0.0, atol=1e-12)
+
+
+def test_rodrigues_matches_opencv_near_and_far_from_zero():
+    import cv2
+
+    w = np.array([[0.0, 0.0, 0.0], [1e-6, -2e-6, 3e-6], [5e-5, 0.0, 0.0], [0.3, -1.2, 0.7], [0.0, 3.0, 0.0]])
+    expected = np.stack([cv2.Rodrigues(x.reshape(3, 1))[0] for x in w])
+    np.testing.assert_allclose(_so3_exp(w), expected, atol=1e-12)
+
+
+def test_refine_many_equals_one_by_one():
+    # the batch only shares array operations: each instance's result is that of refine_9d on its mask
+    s = make_scene(5, SceneOptions(num_instances=(3, 3), shape_deviation=0.12))
+    Rs = [g.rotation for g in s.instances]
+    ts = [g.translation for g in s.instances]
+    masks = np.stack([s.labels == i for i in range(3)] + [np.ones(len(s), bool)])
+    Rs, ts = Rs + [Rs[0]], ts + [ts[0]]
+    many = refine_9d_many(s.points2d, s.points3d, s.K, Rs, ts, masks)
+    for r, R, t, mask in zip(many, Rs, ts, masks, strict=True):
+        one = refine_9d(s.points2d[mask], s.points3d[mask], s.K, R, t)
+        assert r.refined and one.refined
+        np.testing.assert_allclose(r.deformation, one.deformation, rtol=1e-6)
+        np.testing.assert_allclose(r.translation, one.translation, rtol=1e-6)
+        np.testing.assert_array_equal(r.inliers[mask], one.inliers)
+        assert not r.inliers[~mask].any()
+    assert refine_9d_many(s.points2d, s.points3d, s.K, [], np.zeros((0, 3))) == []
+    with pytest.raises(InputError, match="masks"):
+        refine_9d_many(s.points2d, s.points3d, s.K, Rs, ts, masks[:, :10])
 
 
 def test_refine_input_errors():
