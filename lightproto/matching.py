@@ -139,12 +139,19 @@ def nearest_vertices(
     # fresh mmap, and its page faults cost more than the product (6.7k cells x 3.5k
     # slots: 90 ms with 4096-cell chunks allocated each time, 19 ms with one buffer).
     buffer = torch.empty(min(chunk_cells, P), C * V, dtype=features.dtype)
+    score_np, slot_np = best_score.numpy(), best_slot.numpy()
     for start in range(0, P, chunk_cells):
         stop = min(start + chunk_cells, P)
         sim = buffer[: stop - start]
         torch.mm(features[start:stop], flat.T, out=sim)
         sim += penalty
-        torch.max(sim, dim=1, out=(best_score[start:stop], best_slot[start:stop]))
+        # numpy's argmax, not torch.max(dim=1): both return the first maximum, but torch's
+        # (values, indices) reduction took 12 ms for 727 x 3456 where numpy takes 0.25 ms (torch
+        # 2.13 CPU); it was a third of the matching time and grew with the foreground.
+        row = sim.numpy()
+        slot = row.argmax(axis=1)
+        slot_np[start:stop] = slot
+        score_np[start:stop] = np.take_along_axis(row, slot[:, None], axis=1)[:, 0]
     return best_score, best_slot // V, best_slot % V
 
 

@@ -114,5 +114,6 @@ def test_nearest_vertices_accepts_inputs_that_require_grad():
     feats = _unit(torch.from_numpy(rng.normal(size=(10, 16))).float()).requires_grad_(True)
     s, c, v = nearest_vertices(feats, vf.clone().requires_grad_(True), valid, chunk_cells=4)
     ref = nearest_vertices(feats.detach(), vf, valid)
-    assert torch.equal(c, ref[1]) and torch.equal(v, ref[2]) and torch.equal(s, ref[0])
+    # chunks of 4 and of 1024 rows may round the products differently (BLAS kernels): scores within 1e-6
+    assert torch.equal(c, ref[1]) and torch.equal(v, ref[2]) and torch.allclose(s, ref[0], rtol=0.0, atol=1e-6)
     assert not s.requires_grad

@@ -61,7 +61,6 @@ from typing import Any, ClassVar
 import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.ndimage import binary_fill_holes
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
@@ -331,6 +330,20 @@ def _within(tree_pts: F64, query: F64, radius: float) -> NDArray[np.bool_]:
     return np.isfinite(d)
 
 
+def _fill_holes(mask: NDArray[np.bool_]) -> NDArray[np.bool_]:
+    """``mask`` with its enclosed holes filled: ``scipy.ndimage.binary_fill_holes`` with its default structure.
+
+    The background 4-connected to the outside is flood-filled from a one-pixel border;
+    what it does not reach is a hole. OpenCV's flood fill instead of scipy.ndimage keeps
+    that module (0.3-0.7 s to import) out of the detector's cold start.
+    """
+    h, w = mask.shape
+    canvas = np.zeros((h + 2, w + 2), np.uint8)
+    canvas[1:-1, 1:-1] = mask
+    cv2.floodFill(canvas, np.zeros((h + 4, w + 4), np.uint8), (0, 0), 2, flags=4)
+    return canvas[1:-1, 1:-1] != 2
+
+
 class _DensityGrid:
     """Counts of points on an image grid of cell size eps, for picking dense proposal discs."""
 
@@ -348,7 +361,7 @@ class _DensityGrid:
         """Add the cells of ``rows`` with their enclosed holes (e.g. a flip patch) to the claimed footprint."""
         occ = np.zeros(self.shape[0] * self.shape[1], bool)
         occ[self.flat[rows]] = True
-        self.claimed |= binary_fill_holes(occ.reshape(self.shape))
+        self.claimed |= _fill_holes(occ.reshape(self.shape))
 
     def claimed_fraction(self, rows: NDArray[np.int64]) -> float:
         """Share of ``rows`` that fall on claimed cells."""

@@ -226,3 +226,19 @@ def test_extract_object_point_unit_does_not_matter(rigid_scene, rigid_result):
         assert rotation_angle_deg(a.rotation, b.rotation) < 0.05
         np.testing.assert_allclose(a.translation, 0.25 * b.translation, rtol=1e-3)
         assert np.mean(a.inliers == b.inliers) > 0.99
+
+
+def test_fill_holes_matches_scipy():
+    # the claimed-footprint hole filling is scipy.ndimage.binary_fill_holes (default 4-connected structure)
+    from scipy.ndimage import binary_fill_holes
+
+    from lightproto.solvers.instances import _fill_holes
+
+    rng = np.random.default_rng(5)
+    for shape, p in [((1, 1), 0.5), ((3, 4), 0.6), ((17, 23), 0.45), ((40, 31), 0.6), ((25, 25), 0.75)]:
+        for _ in range(5):
+            mask = rng.random(shape) < p
+            np.testing.assert_array_equal(_fill_holes(mask), binary_fill_holes(mask))
+    ring = np.ones((5, 5), bool)
+    ring[2, 2] = False
+    assert _fill_holes(ring).all()
