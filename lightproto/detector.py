@@ -329,11 +329,11 @@ class Detector:
                 ``matching``, ``pose6d``, ``refine9d``.
         """
         t0 = time.perf_counter()
-        rgb, cam = self._read(image, camera)
+        rgb, cam, factor = self._read_reduced(image, camera)
         if timings is not None:
             timings["read"] = time.perf_counter() - t0
         matches, _, cell = self.match(rgb, cam, timings)
-        return self.solve(matches, cam, cell, rgb, timings)
+        return _to_full_pixels(self.solve(matches, cam, cell, rgb, timings), factor)
 
     def detect_many(self, images: Iterable[Any], cameras: Any = None) -> Iterable[list[Detection]]:
         """Detect in many images (a list, a generator of frames, ...), yielding per image.
@@ -357,6 +357,25 @@ class Detector:
             return rgb, resolve_camera(camera, rgb.shape[1], rgb.shape[0], path=image)
         rgb = as_image(image)
         return rgb, resolve_camera(camera, rgb.shape[1], rgb.shape[0])
+
+    def _read_reduced(self, image: Any, camera: Any) -> tuple[np.ndarray, Camera, int]:
+        """:meth:`_read`, decoding a JPEG path at a reduced size where the backend input is much smaller.
+
+        Returns ``(rgb, camera, factor)``: the image decoded at ``1 / factor`` of the
+        photo's size (:func:`~lightproto.imageio.read_image_reduced`, never below the
+        backend's input size) and the photo's camera (given, or from its EXIF, both for the
+        full size) mapped exactly to it.
+        """
+        from . import imageio
+
+        if not isinstance(image, (str, os.PathLike)):
+            rgb, cam = self._read(image, camera)
+            return rgb, cam, 1
+        H, W = self.backend.input_size
+        rgb, factor = imageio.read_image_reduced(image, (W, H))  # features() resizes to (W, H): only shrink
+        h, w = rgb.shape[:2]
+        cam = resolve_camera(camera, w * factor, h * factor, path=image)
+        return rgb, (cam if factor == 1 else cam.resized(w, h)), factor
 
     def _cell_pixels(self, h: int, w: int, stride: int, su: float, sv: float) -> F64:
         key = (h, w, stride, su, sv)
@@ -527,6 +546,17 @@ class Detector:
         # Two 6D models of one instance can converge to the same 9D pose: keep the better one.
         keep = suppress_duplicates(centres, [x.num_inliers for x in dets]) if dets else []
         return [dets[i] for i in keep]
+
+
+def _to_full_pixels(dets: list[Detection], factor: int) -> list[Detection]:
+    """Detections of an image decoded at ``1 / factor`` with their inlier pixels in the full image.
+
+    Poses are camera-frame 3D and need no change; pixel centres map as
+    ``u = (u_reduced + 0.5) * factor - 0.5`` (:meth:`~lightproto.types.Camera.resized`).
+    """
+    if factor == 1:
+        return dets
+    return [dataclasses.replace(d, inlier_pixels=(d.inlier_pixels + 0.5) * factor - 0.5) for d in dets]
 
 
 def _refined_poses(

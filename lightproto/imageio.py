@@ -42,6 +42,8 @@ from .types import Camera
 
 __all__ = [
     "read_image",
+    "read_image_reduced",
+    "reduction_factor",
     "write_image",
     "read_exif",
     "camera_from_exif",
@@ -199,6 +201,89 @@ def read_image(path: str | os.PathLike[str]) -> NDArray[np.uint8]:
             f"path must be a readable image file, got {str(p)!r} ({what}; {len(data)} bytes could not be decoded)"
         )
     return _to_rgb8(img, p)
+
+
+#: JPEG reduction factor -> the OpenCV flag decoding at 1/factor of each side (libjpeg DCT scaling).
+_REDUCED_JPEG = {2: cv2.IMREAD_REDUCED_COLOR_2, 4: cv2.IMREAD_REDUCED_COLOR_4, 8: cv2.IMREAD_REDUCED_COLOR_8}
+
+
+def reduction_factor(stored_size: tuple[int, int], min_size: tuple[int, int]) -> int:
+    """The largest JPEG reduction 1, 2, 4 or 8 that divides the size and keeps it at least ``min_size``.
+
+    Only factors that divide both sides are used: then the reduced image is an exact
+    resize by ``1 / factor`` (each reduced pixel is a ``factor x factor`` block), and
+    :meth:`~lightproto.types.Camera.resized` maps the camera exactly.
+
+    Args:
+        stored_size: (width, height) of the full image, pixels.
+        min_size: (width, height) the reduced image must still reach (both sides); the
+            orientation of the two must agree.
+
+    Returns:
+        1, 2, 4 or 8.
+
+    Example:
+        >>> reduction_factor((4032, 3024), (384, 288)), reduction_factor((4032, 3024), (1920, 1))
+        (8, 2)
+        >>> reduction_factor((4001, 3000), (384, 288))
+        1
+    """
+    w, h = stored_size
+    mw, mh = min_size
+    best = 1
+    for f in (2, 4, 8):
+        if w % f == 0 and h % f == 0 and w // f >= mw and h // f >= mh:
+            best = f
+    return best
+
+
+def read_image_reduced(path: str | os.PathLike[str], min_size: tuple[int, int]) -> tuple[NDArray[np.uint8], int]:
+    """Read an image at the smallest JPEG reduction that is still at least ``min_size``.
+
+    A 12-megapixel phone photo decoded whole takes about 0.3 s and 36 MB, to be shrunk to
+    a 384 x 288 backend input right after. libjpeg can decode at 1/2, 1/4 or 1/8 of each
+    side for a fraction of that (20-70 ms), so where the photo is a JPEG and a factor
+    (:func:`reduction_factor`) divides its size and keeps both sides at least
+    ``min_size``, it is decoded reduced. Everything else is :func:`read_image`.
+
+    The result is upright (EXIF orientation honoured, as by :func:`read_image`): its size
+    times ``factor`` is the upright size of the full photo, and
+    ``camera_of_full_photo.resized(w, h)`` is exactly its camera (pixel centres
+    ``u_reduced = (u + 0.5) / factor - 0.5``). Pixel values differ from an area resize of
+    the full decode by the JPEG's own rounding (the DCT-domain scaling).
+
+    Args:
+        path: image file path.
+        min_size: (width, height), upright, that the reduced image must reach, e.g. the
+            backend's input size (the reduced image is then only shrunk, never enlarged).
+
+    Returns:
+        ``(rgb, factor)``: (H, W, 3) uint8 RGB, C-contiguous, and the reduction 1, 2, 4 or 8.
+
+    Raises:
+        InputError: as :func:`read_image`, or for a malformed ``min_size``.
+    """
+    try:
+        mw, mh = min_size
+    except (TypeError, ValueError):
+        raise InputError(f"min_size must be (width, height) in pixels, got {describe(min_size)}") from None
+    check_range("min_size[0] (width)", mw, 1, None, integer=True)
+    check_range("min_size[1] (height)", mh, 1, None, integer=True)
+    p, data = _read_bytes(path)
+    stored = _stored_size(data) if _sniff_format(data) == "JPEG" else None
+    if stored is not None:
+        upright = stored[::-1] if _exif_of(data, path).get("Orientation", 1) >= 5 else stored
+        factor = reduction_factor(upright, (mw, mh))
+        if factor > 1:
+            try:
+                img = cv2.imdecode(np.frombuffer(data, np.uint8), _REDUCED_JPEG[factor])
+            except cv2.error as exc:
+                log.debug("cv2.imdecode (1/%d) raised on %s: %s", factor, p, exc)
+                img = None
+            if img is not None and img.shape[1::-1] == (upright[0] // factor, upright[1] // factor):
+                return _to_rgb8(img, p), factor
+            log.debug("read_image_reduced: 1/%d decode of %s failed or has another size; full decode", factor, p)
+    return read_image(path), 1
 
 
 # ----------------------------------------------------------------------------- writing
