@@ -4,7 +4,10 @@
     python examples/embed_in_app.py                 # the shipped example images
 
 Load the detector once (it is thread-safe on separate images), then call it per frame.
-Per-frame timing is printed by stage, as an app's profiler would see it.
+Per-frame timing is printed by stage, as an app's profiler would see it. Then the same
+frames go through ``detector.detect_many``, which reads and runs the backend on the next
+frame while the solvers work on the current one, and the images per second of the plain
+loop and of ``detect_many`` are printed side by side (same frames, same results).
 """
 
 from __future__ import annotations
@@ -36,6 +39,7 @@ def main() -> None:
     parser.add_argument("--fov", type=float, default=None,
                         help="horizontal field of view (default: the example camera)")
     parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--repeat", type=int, default=3, help="passes over the frames for the throughput timing")
     args = parser.parse_args()
 
     detector = Detector.load("default", threads=args.threads)  # load once
@@ -54,6 +58,24 @@ def main() -> None:
         print(f"{name}: {found}  [{1000 * totals[-1]:.0f} ms: {timing}]")
     if totals:
         print(f"{len(totals)} frames, median {1000 * float(np.median(totals)):.0f} ms per frame")
+        throughput(detector, folder, pattern, args)
+
+
+def throughput(detector: Detector, folder: Path, pattern: str, args: argparse.Namespace) -> None:
+    """Images per second of a plain loop and of detect_many (prefetching the next frame), same frames."""
+    batch = [frame for _, frame in frames(folder, pattern)] * max(1, args.repeat)
+    cams = [Camera.from_fov(f.shape[1], f.shape[0], args.fov) if args.fov else EXAMPLE_CAMERA.resized(f.shape[1],
+            f.shape[0]) for f in batch]
+    t0 = time.perf_counter()
+    plain = [detector(f, c) for f, c in zip(batch, cams, strict=True)]
+    t_plain = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    many = list(detector.detect_many(batch, cams, prefetch=1))
+    t_many = time.perf_counter() - t0
+    same = all(len(a) == len(b) and all(x.category == y.category and np.allclose(x.translation, y.translation)
+                                        for x, y in zip(a, b, strict=True)) for a, b in zip(plain, many, strict=True))
+    print(f"throughput over {len(batch)} frames: plain loop {len(batch) / t_plain:.1f} img/s, "
+          f"detect_many {len(batch) / t_many:.1f} img/s ({t_plain / t_many:.2f}x), same results: {same}")
 
 
 if __name__ == "__main__":

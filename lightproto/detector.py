@@ -335,19 +335,38 @@ class Detector:
         matches, _, cell = self.match(rgb, cam, timings)
         return _to_full_pixels(self.solve(matches, cam, cell, rgb, timings), factor)
 
-    def detect_many(self, images: Iterable[Any], cameras: Any = None) -> Iterable[list[Detection]]:
+    def detect_many(
+        self, images: Iterable[Any], cameras: Any = None, prefetch: int = 1
+    ) -> Iterable[list[Detection]]:
         """Detect in many images (a list, a generator of frames, ...), yielding per image.
+
+        With ``prefetch`` > 0 the next images are read and run through the backend (and
+        matched) in a background thread while the solvers work on the current one; the
+        results are those of calling the detector on each image, in order. An image that
+        fails raises its error when its turn comes.
 
         Args:
             images: iterable of paths or RGB arrays.
             cameras: one camera for all images, an iterable of cameras (one per image), or None.
+            prefetch: images prepared ahead (0: one at a time in the caller's thread).
         """
+        from ._pipeline import prefetch as pipeline
+
+        check_range("prefetch", prefetch, 0, None, integer=True)
         if cameras is None or isinstance(cameras, (Camera, np.ndarray)) or _is_k_like(cameras):
             cams: Iterable[Any] = _repeat(cameras)
         else:
             cams = cameras
-        for img, cam in zip(images, cams, strict=False):  # cams may repeat forever
-            yield self(img, cam)
+        pairs = zip(images, cams, strict=False)  # cams may repeat forever
+        for outcome in pipeline(pairs, lambda pair: self._prepare(*pair), prefetch):
+            rgb, cam, factor, matches, cell = outcome.get()
+            yield _to_full_pixels(self.solve(matches, cam, cell, rgb), factor)
+
+    def _prepare(self, image: Any, camera: Any) -> tuple[np.ndarray, Camera, int, list[CategoryMatches], float]:
+        """The first stage of :meth:`detect_many`: read (reduced), features, matches."""
+        rgb, cam, factor = self._read_reduced(image, camera)
+        matches, _, cell = self.match(rgb, cam)
+        return rgb, cam, factor, matches, cell
 
     def _read(self, image: Any, camera: Any) -> tuple[np.ndarray, Camera]:
         from . import imageio

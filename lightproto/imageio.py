@@ -207,7 +207,7 @@ def read_image(path: str | os.PathLike[str]) -> NDArray[np.uint8]:
 _REDUCED_JPEG = {2: cv2.IMREAD_REDUCED_COLOR_2, 4: cv2.IMREAD_REDUCED_COLOR_4, 8: cv2.IMREAD_REDUCED_COLOR_8}
 
 
-def reduction_factor(stored_size: tuple[int, int], min_size: tuple[int, int]) -> int:
+def reduction_factor(stored_size: tuple[int, int], min_size: tuple[int, int], min_long_side: int = 1) -> int:
     """The largest JPEG reduction 1, 2, 4 or 8 that divides the size and keeps it at least ``min_size``.
 
     Only factors that divide both sides are used: then the reduced image is an exact
@@ -218,6 +218,8 @@ def reduction_factor(stored_size: tuple[int, int], min_size: tuple[int, int]) ->
         stored_size: (width, height) of the full image, pixels.
         min_size: (width, height) the reduced image must still reach (both sides); the
             orientation of the two must agree.
+        min_long_side: least length of the reduced image's longer side (e.g. an
+            overlay's), pixels; capped at the full image's.
 
     Returns:
         1, 2, 4 or 8.
@@ -230,14 +232,17 @@ def reduction_factor(stored_size: tuple[int, int], min_size: tuple[int, int]) ->
     """
     w, h = stored_size
     mw, mh = min_size
+    long_side = min(int(min_long_side), max(w, h))
     best = 1
     for f in (2, 4, 8):
-        if w % f == 0 and h % f == 0 and w // f >= mw and h // f >= mh:
+        if w % f == 0 and h % f == 0 and w // f >= mw and h // f >= mh and max(w, h) // f >= long_side:
             best = f
     return best
 
 
-def read_image_reduced(path: str | os.PathLike[str], min_size: tuple[int, int]) -> tuple[NDArray[np.uint8], int]:
+def read_image_reduced(
+    path: str | os.PathLike[str], min_size: tuple[int, int], min_long_side: int = 1
+) -> tuple[NDArray[np.uint8], int]:
     """Read an image at the smallest JPEG reduction that is still at least ``min_size``.
 
     A 12-megapixel phone photo decoded whole takes about 0.3 s and 36 MB, to be shrunk to
@@ -256,6 +261,7 @@ def read_image_reduced(path: str | os.PathLike[str], min_size: tuple[int, int]) 
         path: image file path.
         min_size: (width, height), upright, that the reduced image must reach, e.g. the
             backend's input size (the reduced image is then only shrunk, never enlarged).
+        min_long_side: least length of its longer side, pixels (e.g. an overlay's size).
 
     Returns:
         ``(rgb, factor)``: (H, W, 3) uint8 RGB, C-contiguous, and the reduction 1, 2, 4 or 8.
@@ -269,11 +275,12 @@ def read_image_reduced(path: str | os.PathLike[str], min_size: tuple[int, int]) 
         raise InputError(f"min_size must be (width, height) in pixels, got {describe(min_size)}") from None
     check_range("min_size[0] (width)", mw, 1, None, integer=True)
     check_range("min_size[1] (height)", mh, 1, None, integer=True)
+    check_range("min_long_side", min_long_side, 1, None, integer=True)
     p, data = _read_bytes(path)
     stored = _stored_size(data) if _sniff_format(data) == "JPEG" else None
     if stored is not None:
         upright = stored[::-1] if _exif_of(data, path).get("Orientation", 1) >= 5 else stored
-        factor = reduction_factor(upright, (mw, mh))
+        factor = reduction_factor(upright, (mw, mh), min_long_side)
         if factor > 1:
             try:
                 img = cv2.imdecode(np.frombuffer(data, np.uint8), _REDUCED_JPEG[factor])

@@ -41,7 +41,30 @@ def test_detect_writes_json_and_overlays_and_reports_bad_files(model_path, tmp_p
     records = json.loads((tmp_path / "all.json").read_text())
     assert [r["image"].split("/")[-1] for r in records] == ["a.png", "b.jpg"]
     assert all(r["detections"] == [] and r["camera"]["width"] == 160 for r in records)
-    assert sorted(p.name for p in out.iterdir()) == ["a.json", "a_overlay.png", "b.json", "b_overlay.png"]
+    assert sorted(p.name for p in out.iterdir()) == ["a.json", "a_overlay.png", "b.json", "b_overlay.jpg"]
+
+
+def test_detect_overlay_size_quiet_and_reduced_decode(model_path, tmp_path, capsys):
+    # a 2400 x 1800 JPEG: overlays are 1920 px long by default (JPEG, like the input), full on request;
+    # the record keeps the photo's size and camera although the photo is decoded at 1/2 or less
+    from lightproto.imageio import read_image
+
+    img = tmp_path / "big.jpg"
+    write_image(img, np.full((1800, 2400, 3), 120, np.uint8))
+    out = tmp_path / "out"
+    assert main(["detect", str(img), "--model", str(model_path), "--fov", "60", "--out", str(out), "--quiet"]) == 0
+    assert capsys.readouterr().out == ""  # --quiet: no summary line
+    assert read_image(out / "big_overlay.jpg").shape == (1440, 1920, 3)
+    record = json.loads((out / "big.json").read_text())
+    assert (record["width"], record["height"], record["camera"]["width"]) == (2400, 1800, 2400)
+    assert record["camera"]["cx"] == 1199.5
+    full = tmp_path / "full"
+    assert main(["detect", str(img), "--model", str(model_path), "--fov", "60", "--out", str(full),
+                 "--overlay-size", "full"]) == 0
+    assert "big.jpg: 0 detections" in capsys.readouterr().out
+    assert read_image(full / "big_overlay.jpg").shape == (1800, 2400, 3)
+    with pytest.raises(SystemExit):
+        main(["detect", str(img), "--model", str(model_path), "--overlay-size", "0"])
 
 
 def test_detect_camera_argument_and_errors(model_path, tmp_path, capsys):
