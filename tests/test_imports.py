@@ -50,5 +50,6 @@ def test_lightproto_solve_never_imports_torch(tmp_path):
     scene = make_scene(11, SceneOptions(num_instances=(1, 1), shape_deviation=0.1))
     f = tmp_path / "mine.npz"
     np.savez(f, points2d=scene.points2d, points3d=scene.points3d, K=scene.K)
-    code = f"from lightproto.cli import main\nassert main(['solve', {str(f)!r}, '--json', {str(tmp_path / 'o.json')!r}]) == 0"
+    args = ["solve", str(f), "--json", str(tmp_path / "o.json")]
+    code = f"from lightproto.cli import main\nassert main({args!r}) == 0"
     assert _loaded(_modules_after(code), ("torch", "lightproto.features", "lightproto.detector")) == []
