@@ -12,8 +12,10 @@ from lightproto.solvers.refine import (
     _ASPECT_BASIS,
     _aspect_stage,
     _Batch,
+    _levenberg_marquardt,
     _pose_stage,
     _project,
+    _robust,
     _rotate,
     _so3_exp,
 )
@@ -186,3 +188,42 @@ def test_refine_options_defaults_pinned_and_bounds_walked():
         RefineOptions(loss="l2")
     with pytest.raises(InputError, match="joint_aspect"):
         RefineOptions(joint_aspect=1)
+
+
+@pytest.mark.parametrize("loss", ["linear", "soft_l1", "huber", "cauchy", "arctan"])
+def test_robust_loss_derivatives(loss):
+    # rho' and the curvature weight max(rho' + 2 z rho'', eps) against central differences of rho
+    z = np.array([0.0, 0.3, 0.99, 1.7, 4.0, 30.0]) + 1e-3
+    h = 1e-6
+    rho, d1, curve = _robust(z, loss)
+    _, d1_plus, _ = _robust(z + h, loss)
+    _, d1_minus, _ = _robust(z - h, loss)
+    np.testing.assert_allclose(d1, (_robust(z + h, loss)[0] - _robust(z - h, loss)[0]) / (2 * h), rtol=1e-5)
+    d2 = (d1_plus - d1_minus) / (2 * h)
+    np.testing.assert_allclose(curve, np.maximum(d1 + 2 * z * d2, np.finfo(float).eps), rtol=1e-4, atol=1e-9)
+    assert _robust(np.zeros(1), loss)[0][0] == 0.0
+
+
+@pytest.mark.parametrize("loss", ["cauchy", "soft_l1"])
+def test_levenberg_marquardt_finds_scipys_least_squares_optimum(loss):
+    # the same robust cost as scipy.optimize.least_squares (loss, f_scale = threshold): same minimiser
+    from scipy.optimize import least_squares
+
+    s = make_scene(6, SceneOptions(num_instances=(1, 1), shape_deviation=0.12, outlier_ratio=(0.3, 0.3)))
+    g = s.instances[0]
+    o = RefineOptions(loss=loss, tolerance=1e-10, max_nfev=200)
+    n = 300
+    batch = _Batch(s.points2d[None, :n], s.points3d[None, :n], np.ones((1, 2 * n)), np.array([7.0]))
+    fun, retract = _pose_stage(batch, s.K, True)
+    start = (g.rotation[None], g.translation[None], np.zeros((1, 2)))
+    (R, t, a), _, _ = _levenberg_marquardt(fun, retract, start, o)
+
+    def residuals(x):
+        state = retract(start, x[None])
+        return fun(state, np.arange(1))[0][0]
+
+    ref = least_squares(residuals, np.zeros(8), loss=loss, f_scale=o.threshold, xtol=1e-12, ftol=1e-12, gtol=1e-12)
+    R_ref, t_ref, a_ref = retract(start, ref.x[None])
+    assert rotation_angle_deg(R[0], R_ref[0]) < 1e-3  # both stop on a flat cost: agree to 1e-3 deg, 1e-5 rel.
+    np.testing.assert_allclose(t[0], t_ref[0], rtol=1e-5)
+    np.testing.assert_allclose(a[0], a_ref[0], atol=1e-5)
