@@ -309,8 +309,10 @@ class Detector:
         """Detect every instance of the model's categories in one image.
 
         Args:
-            image: a path (PNG, JPEG, ...; EXIF orientation honoured) or an (H, W, 3)
-                uint8 RGB array of any size.
+            image: a path (PNG, JPEG, ...; EXIF orientation honoured; a JPEG much larger
+                than the backend input is decoded at 1/2, 1/4 or 1/8 of its size, see
+                :func:`~lightproto.imageio.read_image_reduced`) or an (H, W, 3) uint8 RGB
+                array of any size. Outputs are in the full image's pixels either way.
             camera: a :class:`Camera` or a (3, 3) K of that image; None uses the EXIF focal
                 length of a path if present, else a field-of-view guess (with a warning).
 
