@@ -45,10 +45,10 @@ import numpy as np
 from .errors import InputError, ModelError, as_image, as_K, check_range, describe
 from .geometry import apply_intrinsics, box_corners, cell_centers, project_points, transform_points
 from .matching import CategoryMatches, MatchOptions, match_features
-from .types import F64, Camera, Detection
+from .types import F64, Camera, Detection, PoseHypothesis
 
 if TYPE_CHECKING:
-    from .solvers import ExtractOptions, PoseSolver, RefineOptions
+    from .solvers import RefineOptions
 
 __all__ = [
     "DetectorOptions", "Detector", "detect", "default_detector", "resolve_camera", "as_camera", "DEFAULT_MODEL",
@@ -489,7 +489,7 @@ class Detector:
             image: the RGB image, passed to a scale estimator.
             timings: optional dict receiving ``pose6d`` and ``refine9d`` seconds.
         """
-        from .solvers import ExtractOptions, RefineOptions, get_solver
+        from .solvers import ExtractOptions, RefineOptions, extract_instances, get_solver
 
         o = self.options
         K = camera.K
@@ -497,11 +497,21 @@ class Detector:
         solver = get_solver(o.solver, threshold=thr, confidence=o.confidence, max_iters=o.max_iters, seed=o.seed)
         xopts = ExtractOptions(seed=o.seed)
         ropts = RefineOptions(threshold=o.refine_threshold_cells * cell_size, seed=o.seed)
-        spent = {"pose6d": 0.0, "refine9d": 0.0}
-        dets: list[Detection] = []
+        extracted = []
+        t0 = time.perf_counter()
         for m in matches:
             if len(m) >= o.min_points:
-                dets += self._category_detections(m, camera, cell_size, solver, xopts, ropts, image, spent)
+                hyps = extract_instances(m.points2d, m.points3d, K, solver, o.min_points, o.max_instances, xopts)
+                extracted.append((m, hyps))
+        t1 = time.perf_counter()
+        if o.refine:  # every instance of every category in one vectorised refinement
+            poses = _refined_poses(extracted, K, ropts)
+        else:
+            poses = [[(h.rotation, h.translation, np.ones(3), False) for h in hyps] for _, hyps in extracted]
+        spent = {"pose6d": t1 - t0, "refine9d": time.perf_counter() - t1}
+        dets: list[Detection] = []
+        for (m, hyps), category_poses in zip(extracted, poses, strict=True):
+            dets += self._category_detections(m, hyps, category_poses, camera, cell_size, image)
         dets.sort(key=lambda x: -x.score)
         if o.cross_category_iou is not None and len(dets) > 1:
             boxes = np.stack([_image_box(x, K, camera) for x in dets])
@@ -514,31 +524,18 @@ class Detector:
     def _category_detections(
         self,
         m: CategoryMatches,
+        hyps: Sequence[PoseHypothesis],
+        poses: Sequence[tuple[F64, F64, F64, bool]],
         camera: Camera,
         cell_size: float,
-        solver: PoseSolver,
-        xopts: ExtractOptions,
-        ropts: RefineOptions,
         image: np.ndarray | None,
-        spent: dict[str, float],
     ) -> list[Detection]:
-        """Detections of one category: 6D extraction, 9D refinement, scores, duplicate removal.
+        """Detections of one category from its 6D hypotheses and their 9D poses: scores, duplicate removal."""
+        from .solvers import suppress_duplicates
 
-        ``spent`` accumulates the seconds of the ``pose6d`` and ``refine9d`` stages.
-        """
-        from .solvers import extract_instances, suppress_duplicates
-
-        o = self.options
         K = camera.K
-        t0 = time.perf_counter()
-        hyps = extract_instances(m.points2d, m.points3d, K, solver, o.min_points, o.max_instances, xopts)
-        spent["pose6d"] += time.perf_counter() - t0
         name = self.bank.categories[m.category_id]
         extent = np.asarray(self.bank.extents[m.category_id], dtype=np.float64)
-        t0 = time.perf_counter()
-        poses = _refined_poses(m, K, hyps, ropts) if o.refine else [(h.rotation, h.translation, np.ones(3), False)
-                                                                   for h in hyps]
-        spent["refine9d"] += time.perf_counter() - t0
         dets: list[Detection] = []
         centres = []
         for hyp, (R, t, d, refined) in zip(hyps, poses, strict=True):
@@ -581,30 +578,43 @@ def _to_full_pixels(dets: list[Detection], factor: int) -> list[Detection]:
 
 
 def _refined_poses(
-    m: CategoryMatches, K: F64, hyps: Sequence[Any], ropts: RefineOptions
-) -> list[tuple[F64, F64, F64, bool]]:
-    """``(R, t, deformation, refined)`` of each 6D hypothesis after the 9D refinement.
+    extracted: Sequence[tuple[CategoryMatches, Sequence[PoseHypothesis]]], K: F64, ropts: RefineOptions
+) -> list[list[tuple[F64, F64, F64, bool]]]:
+    """``(R, t, deformation, refined)`` of each category's 6D hypotheses after the 9D refinement.
 
-    Each instance is refined on its own points and the unclaimed ones (``refine_9d``
-    selects among them by residual), all instances of the category in one vectorised
-    :func:`~lightproto.solvers.refine_9d_many`; one with fewer usable points keeps its 6D pose.
+    Each instance is refined on its own points and its category's unclaimed ones
+    (``refine_9d`` selects among them by residual). All instances of the image go into one
+    vectorised :func:`~lightproto.solvers.refine_9d_many` (the categories' points side by
+    side, each instance masked to its own category), so the cost of the refinement hardly
+    grows with the number of instances; one with fewer usable points keeps its 6D pose.
     """
     from .solvers import refine_9d_many
 
-    out = [(h.rotation, h.translation, np.ones(3), False) for h in hyps]
-    claimed = np.zeros(len(m), dtype=np.int64)
-    for hyp in hyps:
-        claimed += hyp.inliers
-    own = [((claimed - h.inliers) == 0) & m.instance_valid for h in hyps]
-    todo = [i for i, mask in enumerate(own) if np.count_nonzero(mask) >= ropts.min_points]
-    if not todo:
+    out = [[(h.rotation, h.translation, np.ones(3), False) for h in hyps] for _, hyps in extracted]
+    sizes = [len(m) for m, _ in extracted]
+    starts = np.concatenate([[0], np.cumsum(sizes)]).astype(int)
+    jobs, masks = [], []
+    for c, (m, hyps) in enumerate(extracted):
+        claimed = np.zeros(len(m), dtype=np.int64)
+        for hyp in hyps:
+            claimed += hyp.inliers
+        for i, hyp in enumerate(hyps):
+            own = ((claimed - hyp.inliers) == 0) & m.instance_valid
+            if np.count_nonzero(own) >= ropts.min_points:
+                mask = np.zeros(starts[-1], dtype=bool)
+                mask[starts[c] : starts[c + 1]] = own
+                jobs.append((c, i))
+                masks.append(mask)
+    if not jobs:
         return out
+    hyp_of = [extracted[c][1][i] for c, i in jobs]
     refined = refine_9d_many(
-        m.points2d, m.points3d_instance, K, [hyps[i].rotation for i in todo], [hyps[i].translation for i in todo],
-        np.stack([own[i] for i in todo]), ropts,
+        np.concatenate([m.points2d for m, _ in extracted]),
+        np.concatenate([m.points3d_instance for m, _ in extracted]),
+        K, [h.rotation for h in hyp_of], [h.translation for h in hyp_of], np.stack(masks), ropts,
     )
-    for i, r9 in zip(todo, refined, strict=True):
-        out[i] = (r9.rotation, r9.translation, r9.deformation, r9.refined)
+    for (c, i), r9 in zip(jobs, refined, strict=True):
+        out[c][i] = (r9.rotation, r9.translation, r9.deformation, r9.refined)
     return out
 
 
