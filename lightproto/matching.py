@@ -146,8 +146,9 @@ def nearest_vertices(
         torch.mm(features[start:stop], flat.T, out=sim)
         sim += penalty
         # numpy's argmax, not torch.max(dim=1): both return the first maximum, but torch's
-        # (values, indices) reduction took 12 ms for 727 x 3456 where numpy takes 0.25 ms (torch
-        # 2.13 CPU); it was a third of the matching time and grew with the foreground.
+        # (values, indices) reduction took 6 ms of CPU for 727 x 3456 where numpy's argmax and
+        # gather take 0.8 ms (torch 2.13, one thread); nearest_vertices went from 10.4 to 7.9 ms
+        # on the benchmark scenes, a cost that grows with the foreground.
         row = sim.numpy()
         slot = row.argmax(axis=1)
         slot_np[start:stop] = slot
