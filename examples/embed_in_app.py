@@ -66,12 +66,14 @@ def throughput(detector: Detector, folder: Path, pattern: str, args: argparse.Na
     batch = [frame for _, frame in frames(folder, pattern)] * max(1, args.repeat)
     cams = [Camera.from_fov(f.shape[1], f.shape[0], args.fov) if args.fov else EXAMPLE_CAMERA.resized(f.shape[1],
             f.shape[0]) for f in batch]
-    t0 = time.perf_counter()
-    plain = [detector(f, c) for f, c in zip(batch, cams, strict=True)]
-    t_plain = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    many = list(detector.detect_many(batch, cams, prefetch=1))
-    t_many = time.perf_counter() - t0
+    t_plain = t_many = float("inf")
+    for _ in range(2):  # alternate the two, best of two each: a busy machine slows both alike
+        t0 = time.perf_counter()
+        plain = [detector(f, c) for f, c in zip(batch, cams, strict=True)]
+        t_plain = min(t_plain, time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        many = list(detector.detect_many(batch, cams, prefetch=1))
+        t_many = min(t_many, time.perf_counter() - t0)
     same = all(len(a) == len(b) and all(x.category == y.category and np.allclose(x.translation, y.translation)
                                         for x, y in zip(a, b, strict=True)) for a, b in zip(plain, many, strict=True))
     print(f"throughput over {len(batch)} frames: plain loop {len(batch) / t_plain:.1f} img/s, "
