@@ -46,10 +46,10 @@ import numpy as np
 from .errors import C_INT_MAX, InputError, ModelError, as_image, as_K, check_range, describe
 from .geometry import apply_intrinsics, box_corners, cell_centers, project_points, transform_points
 from .matching import CategoryMatches, MatchOptions, match_features
-from .types import F64, Camera, Detection
+from .types import F64, Camera, Detection, PoseHypothesis
 
 if TYPE_CHECKING:
-    from .solvers import ExtractOptions, PoseSolver, RefineOptions
+    from .solvers import RefineOptions
 
 __all__ = [
     "DetectorOptions", "Detector", "detect", "default_detector", "resolve_camera", "as_camera", "DEFAULT_MODEL",
@@ -333,8 +333,10 @@ class Detector:
         """Detect every instance of the model's categories in one image.
 
         Args:
-            image: a path (PNG, JPEG, ...; EXIF orientation honoured) or an (H, W, 3)
-                uint8 RGB array of any size.
+            image: a path (PNG, JPEG, ...; EXIF orientation honoured; a JPEG much larger
+                than the backend input is decoded at 1/2, 1/4 or 1/8 of its size, see
+                :func:`~lightproto.imageio.read_image_reduced`) or an (H, W, 3) uint8 RGB
+                array of any size. Outputs are in the full image's pixels either way.
             camera: a :class:`Camera` or a (3, 3) K of that image; None uses the EXIF focal
                 length of a path if present, else a field-of-view guess (with a warning).
 
@@ -353,25 +355,44 @@ class Detector:
                 ``matching``, ``pose6d``, ``refine9d``.
         """
         t0 = time.perf_counter()
-        rgb, cam = self._read(image, camera)
+        rgb, cam, factor = self._read_reduced(image, camera)
         if timings is not None:
             timings["read"] = time.perf_counter() - t0
         matches, _, cell = self.match(rgb, cam, timings)
-        return self.solve(matches, cam, cell, rgb, timings)
+        return _to_full_pixels(self.solve(matches, cam, cell, rgb, timings), factor)
 
-    def detect_many(self, images: Iterable[Any], cameras: Any = None) -> Iterable[list[Detection]]:
+    def detect_many(
+        self, images: Iterable[Any], cameras: Any = None, prefetch: int = 1
+    ) -> Iterable[list[Detection]]:
         """Detect in many images (a list, a generator of frames, ...), yielding per image.
+
+        With ``prefetch`` > 0 the next images are read and run through the backend (and
+        matched) in a background thread while the solvers work on the current one; the
+        results are those of calling the detector on each image, in order. An image that
+        fails raises its error when its turn comes.
 
         Args:
             images: iterable of paths or RGB arrays.
             cameras: one camera for all images, an iterable of cameras (one per image), or None.
+            prefetch: images prepared ahead (0: one at a time in the caller's thread).
 
         Raises:
             InputError: if ``cameras`` gives another number of cameras than there are
                 images (before any detection when both have a length).
         """
-        for img, cam in _pair_cameras(images, cameras):
-            yield self(img, cam)
+        from ._pipeline import prefetch as pipeline
+
+        check_range("prefetch", prefetch, 0, None, integer=True)
+        pairs = _pair_cameras(images, cameras)
+        for outcome in pipeline(pairs, lambda pair: self._prepare(*pair), prefetch):
+            rgb, cam, factor, matches, cell = outcome.get()
+            yield _to_full_pixels(self.solve(matches, cam, cell, rgb), factor)
+
+    def _prepare(self, image: Any, camera: Any) -> tuple[np.ndarray, Camera, int, list[CategoryMatches], float]:
+        """The first stage of :meth:`detect_many`: read (reduced), features, matches."""
+        rgb, cam, factor = self._read_reduced(image, camera)
+        matches, _, cell = self.match(rgb, cam)
+        return rgb, cam, factor, matches, cell
 
     def _read(self, image: Any, camera: Any) -> tuple[np.ndarray, Camera]:
         from . import imageio
@@ -381,6 +402,25 @@ class Detector:
             return rgb, resolve_camera(camera, rgb.shape[1], rgb.shape[0], path=image)
         rgb = as_image(image)
         return rgb, resolve_camera(camera, rgb.shape[1], rgb.shape[0])
+
+    def _read_reduced(self, image: Any, camera: Any) -> tuple[np.ndarray, Camera, int]:
+        """:meth:`_read`, decoding a JPEG path at a reduced size where the backend input is much smaller.
+
+        Returns ``(rgb, camera, factor)``: the image decoded at ``1 / factor`` of the
+        photo's size (:func:`~lightproto.imageio.read_image_reduced`, never below the
+        backend's input size) and the photo's camera (given, or from its EXIF, both for the
+        full size) mapped exactly to it.
+        """
+        from . import imageio
+
+        if not isinstance(image, (str, os.PathLike)):
+            rgb, cam = self._read(image, camera)
+            return rgb, cam, 1
+        H, W = self.backend.input_size
+        rgb, factor = imageio.read_image_reduced(image, (W, H))  # features() resizes to (W, H): only shrink
+        h, w = rgb.shape[:2]
+        cam = resolve_camera(camera, w * factor, h * factor, path=image)
+        return rgb, (cam if factor == 1 else cam.resized(w, h)), factor
 
     def _cell_pixels(self, h: int, w: int, stride: int, su: float, sv: float) -> F64:
         """Cell centres in caller pixels, from an LRU cache of :data:`CELL_CACHE_SIZE` grids."""
@@ -480,7 +520,7 @@ class Detector:
             image: the RGB image, passed to a scale estimator.
             timings: optional dict receiving ``pose6d`` and ``refine9d`` seconds.
         """
-        from .solvers import ExtractOptions, RefineOptions, get_solver
+        from .solvers import ExtractOptions, RefineOptions, extract_instances, get_solver
 
         o = self.options
         K = camera.K
@@ -488,11 +528,21 @@ class Detector:
         solver = get_solver(o.solver, threshold=thr, confidence=o.confidence, max_iters=o.max_iters, seed=o.seed)
         xopts = ExtractOptions(seed=o.seed)
         ropts = RefineOptions(threshold=o.refine_threshold_cells * cell_size, seed=o.seed)
-        spent = {"pose6d": 0.0, "refine9d": 0.0}
-        dets: list[Detection] = []
+        extracted = []
+        t0 = time.perf_counter()
         for m in matches:
             if len(m) >= o.min_points:
-                dets += self._category_detections(m, camera, cell_size, solver, xopts, ropts, image, spent)
+                hyps = extract_instances(m.points2d, m.points3d, K, solver, o.min_points, o.max_instances, xopts)
+                extracted.append((m, hyps))
+        t1 = time.perf_counter()
+        if o.refine:  # every instance of every category in one vectorised refinement
+            poses = _refined_poses(extracted, K, ropts)
+        else:
+            poses = [[(h.rotation, h.translation, np.ones(3), False) for h in hyps] for _, hyps in extracted]
+        spent = {"pose6d": t1 - t0, "refine9d": time.perf_counter() - t1}
+        dets: list[Detection] = []
+        for (m, hyps), category_poses in zip(extracted, poses, strict=True):
+            dets += self._category_detections(m, hyps, category_poses, camera, cell_size, image)
         dets.sort(key=lambda x: -x.score)
         if o.cross_category_iou is not None and len(dets) > 1:
             boxes = np.stack([_image_box(x, K, camera) for x in dets])
@@ -505,42 +555,21 @@ class Detector:
     def _category_detections(
         self,
         m: CategoryMatches,
+        hyps: Sequence[PoseHypothesis],
+        poses: Sequence[tuple[F64, F64, F64, bool]],
         camera: Camera,
         cell_size: float,
-        solver: PoseSolver,
-        xopts: ExtractOptions,
-        ropts: RefineOptions,
         image: np.ndarray | None,
-        spent: dict[str, float],
     ) -> list[Detection]:
-        """Detections of one category: 6D extraction, 9D refinement, scores, duplicate removal.
+        """Detections of one category from its 6D hypotheses and their 9D poses: scores, duplicate removal."""
+        from .solvers import suppress_duplicates
 
-        ``spent`` accumulates the seconds of the ``pose6d`` and ``refine9d`` stages.
-        """
-        from .solvers import extract_instances, refine_9d, suppress_duplicates
-
-        o = self.options
         K = camera.K
-        t0 = time.perf_counter()
-        hyps = extract_instances(m.points2d, m.points3d, K, solver, o.min_points, o.max_instances, xopts)
-        spent["pose6d"] += time.perf_counter() - t0
         name = self.bank.categories[m.category_id]
         extent = np.asarray(self.bank.extents[m.category_id], dtype=np.float64)
-        claimed = np.zeros(len(m), dtype=np.int64)
-        for hyp in hyps:
-            claimed += hyp.inliers
         dets: list[Detection] = []
         centres = []
-        for hyp in hyps:
-            t0 = time.perf_counter()
-            R, t, d, refined = hyp.rotation, hyp.translation, np.ones(3), False
-            if o.refine:
-                # This instance's points and the unclaimed ones; refine_9d selects by residual.
-                own = ((claimed - hyp.inliers) == 0) & m.instance_valid
-                if np.count_nonzero(own) >= ropts.min_points:
-                    r9 = refine_9d(m.points2d[own], m.points3d_instance[own], K, R, t, ropts)
-                    R, t, d, refined = r9.rotation, r9.translation, r9.deformation, r9.refined
-            spent["refine9d"] += time.perf_counter() - t0
+        for hyp, (R, t, d, refined) in zip(hyps, poses, strict=True):
             size = d * extent
             k = float(np.linalg.norm(size))
             inl_pix = m.points2d[hyp.inliers]
@@ -602,6 +631,58 @@ def _model_defaults(inference: dict[str, Any], path: Path) -> dict[str, Any]:
     except (InputError, TypeError) as exc:
         raise ModelError(f"{str(path)!r}: bad inference defaults: {exc}") from None
     return defaults
+
+
+def _to_full_pixels(dets: list[Detection], factor: int) -> list[Detection]:
+    """Detections of an image decoded at ``1 / factor`` with their inlier pixels in the full image.
+
+    Poses are camera-frame 3D and need no change; pixel centres map as
+    ``u = (u_reduced + 0.5) * factor - 0.5`` (:meth:`~lightproto.types.Camera.resized`).
+    """
+    if factor == 1:
+        return dets
+    return [dataclasses.replace(d, inlier_pixels=(d.inlier_pixels + 0.5) * factor - 0.5) for d in dets]
+
+
+def _refined_poses(
+    extracted: Sequence[tuple[CategoryMatches, Sequence[PoseHypothesis]]], K: F64, ropts: RefineOptions
+) -> list[list[tuple[F64, F64, F64, bool]]]:
+    """``(R, t, deformation, refined)`` of each category's 6D hypotheses after the 9D refinement.
+
+    Each instance is refined on its own points and its category's unclaimed ones
+    (``refine_9d`` selects among them by residual). All instances of the image go into one
+    vectorised :func:`~lightproto.solvers.refine_9d_many` (the categories' points side by
+    side, each instance masked to its own category), so the cost of the refinement hardly
+    grows with the number of instances; one with fewer usable points keeps its 6D pose.
+    """
+    from .solvers import refine_9d_many
+
+    out = [[(h.rotation, h.translation, np.ones(3), False) for h in hyps] for _, hyps in extracted]
+    sizes = [len(m) for m, _ in extracted]
+    starts = np.concatenate([[0], np.cumsum(sizes)]).astype(int)
+    jobs, masks = [], []
+    for c, (m, hyps) in enumerate(extracted):
+        claimed = np.zeros(len(m), dtype=np.int64)
+        for hyp in hyps:
+            claimed += hyp.inliers
+        for i, hyp in enumerate(hyps):
+            own = ((claimed - hyp.inliers) == 0) & m.instance_valid
+            if np.count_nonzero(own) >= ropts.min_points:
+                mask = np.zeros(starts[-1], dtype=bool)
+                mask[starts[c] : starts[c + 1]] = own
+                jobs.append((c, i))
+                masks.append(mask)
+    if not jobs:
+        return out
+    hyp_of = [extracted[c][1][i] for c, i in jobs]
+    refined = refine_9d_many(
+        np.concatenate([m.points2d for m, _ in extracted]),
+        np.concatenate([m.points3d_instance for m, _ in extracted]),
+        K, [h.rotation for h in hyp_of], [h.translation for h in hyp_of], np.stack(masks), ropts,
+    )
+    for (c, i), r9 in zip(jobs, refined, strict=True):
+        out[c][i] = (r9.rotation, r9.translation, r9.deformation, r9.refined)
+    return out
 
 
 def _image_box(det: Detection, K: F64, camera: Camera) -> F64:
