@@ -107,7 +107,8 @@ def test_1_detect_out_keeps_every_result_when_stems_collide(model_path, tmp_path
     capsys.readouterr()
     assert code == 0
     jsons = sorted(out.glob("*.json"))
-    assert len(jsons) == 4 and len(list(out.glob("*_overlay.png"))) == 4
+    # one overlay each, JPEG for the JPEG input
+    assert len(jsons) == 4 and len(list(out.glob("*_overlay.png"))) == 3 and len(list(out.glob("*_overlay.jpg"))) == 1
     images = sorted(json.loads(p.read_text())["image"] for p in jsons)
     assert images == sorted([inputs[0], inputs[1], str(tmp_path / "mix" / "a.jpg"), str(tmp_path / "mix" / "a.png")])
 
