@@ -24,6 +24,7 @@ __all__ = [
     "as_K",
     "as_rotation",
     "check_range",
+    "check_width_height",
     "describe",
     "C_INT_MAX",
 ]
@@ -216,3 +217,23 @@ def check_range(
     bad_high = high is not None and (v >= high if high_open else v > high)
     if bad_low or bad_high:
         raise InputError(f"{name} must be in {interval}, got {value}")
+
+
+def check_width_height(value: Any, name: str) -> tuple[int, int]:
+    """A ``(width, height)`` pair of positive integer pixel counts, as ints; InputError naming it otherwise.
+
+    Example:
+        >>> check_width_height((640, 480.0), "size")
+        (640, 480)
+        >>> check_width_height(640, "size")
+        Traceback (most recent call last):
+        ...
+        lightproto.errors.InputError: size must be (width, height) in pixels, got int
+    """
+    try:
+        w, h = value
+    except (TypeError, ValueError):
+        raise InputError(f"{name} must be (width, height) in pixels, got {describe(value)}") from None
+    check_range(f"{name}[0] (width)", w, 1, None, integer=True)
+    check_range(f"{name}[1] (height)", h, 1, None, integer=True)
+    return int(w), int(h)

@@ -45,7 +45,7 @@ from numpy.typing import NDArray
 
 from ._io import atomic_write_bytes
 from ._scoped import SharedSetting
-from .errors import InputError, as_image, check_range, describe
+from .errors import InputError, as_image, check_range, check_width_height, describe
 from .types import Camera
 
 __all__ = [
@@ -323,12 +323,7 @@ def read_image_reduced(
     Raises:
         InputError: as :func:`read_image`, or for a malformed ``min_size``.
     """
-    try:
-        mw, mh = min_size
-    except (TypeError, ValueError):
-        raise InputError(f"min_size must be (width, height) in pixels, got {describe(min_size)}") from None
-    check_range("min_size[0] (width)", mw, 1, None, integer=True)
-    check_range("min_size[1] (height)", mh, 1, None, integer=True)
+    mw, mh = check_width_height(min_size, "min_size")
     check_range("min_long_side", min_long_side, 1, None, integer=True)
     p, data = _read_bytes(path)
     stored = _stored_size(data) if _sniff_format(data) == "JPEG" else None
@@ -562,16 +557,6 @@ def read_exif(path: str | os.PathLike[str]) -> dict[str, Any]:
 # ----------------------------------------------------------------------------- cameras
 
 
-def _check_image_size(image_size: Any) -> tuple[int, int]:
-    try:
-        w, h = image_size
-    except (TypeError, ValueError):
-        raise InputError(f"image_size must be (width, height) in pixels, got {describe(image_size)}") from None
-    check_range("image_size[0] (width)", w, 1, None, integer=True)
-    check_range("image_size[1] (height)", h, 1, None, integer=True)
-    return int(w), int(h)
-
-
 def _same_aspect(exif: dict[str, Any], width: int, height: int) -> bool:
     """False when EXIF's stored pixel dimensions have another aspect ratio than the image (a crop)."""
     px, py = exif.get("PixelXDimension"), exif.get("PixelYDimension")
@@ -629,7 +614,7 @@ def camera_from_exif(path: str | os.PathLike[str], image_size: tuple[int, int] |
             return None
         width, height = stored[::-1] if exif.get("Orientation", 1) >= 5 else stored
     else:
-        width, height = _check_image_size(image_size)
+        width, height = check_width_height(image_size, "image_size")
     if not exif:
         log.debug("camera_from_exif: %s has no EXIF", path)
         return None

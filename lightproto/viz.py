@@ -24,7 +24,7 @@ import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .errors import InputError, as_image, as_K, as_points, check_range, describe
+from .errors import InputError, as_image, as_K, as_points, check_range, check_width_height, describe
 from .geometry import apply_intrinsics, box_corners
 from .types import F64, Correspondences, Detection
 
@@ -339,7 +339,7 @@ def draw_nocs_map(
             raise InputError(f"size must be None or the image's (width, height) {target}, got {size}")
         size = target
     if size is not None:
-        sw, sh = _check_size(size)
+        sw, sh = check_width_height(size, "size")
         if (sw, sh) != (p.shape[1], p.shape[0]):
             rgb = cv2.resize(rgb, (sw, sh), interpolation=cv2.INTER_NEAREST)
             valid = cv2.resize(valid.astype(np.uint8), (sw, sh), interpolation=cv2.INTER_NEAREST).astype(bool)
@@ -350,16 +350,6 @@ def draw_nocs_map(
     blend = (1.0 - alpha) * base[valid].astype(np.float64) + alpha * rgb[valid].astype(np.float64)
     out[valid] = np.round(blend).astype(np.uint8)
     return out
-
-
-def _check_size(size: Any) -> tuple[int, int]:
-    try:
-        sw, sh = size
-    except (TypeError, ValueError):
-        raise InputError(f"size must be (width, height) in pixels, got {describe(size)}") from None
-    check_range("size[0] (width)", sw, 1, None, integer=True)
-    check_range("size[1] (height)", sh, 1, None, integer=True)
-    return int(sw), int(sh)
 
 
 def nocs_map_from_correspondences(
