@@ -144,7 +144,10 @@ def as_K(K: Any, name: str = "K") -> NDArray[np.float64]:
     """Return a pinhole intrinsic matrix as a (3, 3) float64 array.
 
     Accepts a :class:`lightproto.types.Camera` or anything array-like of shape
-    (3, 3) with finite positive focal lengths, zero skew and last row (0, 0, 1).
+    (3, 3), upper triangular, with finite positive focal lengths and last row (0, 0, 1).
+    A skew ``K[0, 1]`` is accepted here: the geometry and the rasterizer model it. The PnP
+    solvers and the :class:`~lightproto.Detector` refuse a nonzero skew themselves
+    (``solvers.pose._solver_K``), since OpenCV's and pycolmap's cameras have none.
 
     Raises:
         InputError: if ``K`` is not such a matrix.
