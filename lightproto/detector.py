@@ -154,16 +154,6 @@ class DetectorOptions:
         return tuple(f.name for f in dataclasses.fields(cls))
 
 
-@dataclass(frozen=True, eq=False)
-class _Prepared:
-    """One image resized for the backend, with the caller's camera and the cell pixels."""
-
-    resized: np.ndarray
-    camera: Camera
-    scale_u: float
-    scale_v: float
-
-
 def as_camera(camera: Any, width: int, height: int, name: str = "camera") -> Camera:
     """A :class:`Camera` with the image size set, from a Camera or a (3, 3) K."""
     if isinstance(camera, Camera):
@@ -284,8 +274,7 @@ class Detector:
         try:
             backend = build_backend(mf.backend_name, mf.backend_config)
             _check_input_size(backend.input_size, path)
-            missing = backend.load_state_dict(mf.state_dict, strict=True)
-            del missing
+            backend.load_state_dict(mf.state_dict, strict=True)  # strict: a missing or extra key raises
         except (InputError, TypeError, ValueError, KeyError) as exc:
             raise ModelError(f"{str(path)!r}: cannot rebuild backend {mf.backend_name!r}: {exc}") from None
         except RuntimeError as exc:
