@@ -32,7 +32,7 @@ def main() -> None:
     det = Detector.load(args.model, threads=2)
     sample = read_sample(args.image, camera=_camera_of(args.image))
     rgb, cam = sample.image, sample.camera
-    matches, _, cell = det.match(rgb, cam)
+    matches, _, cell = det.match(rgb)
     dets = det.solve(matches, cam, cell, rgb)
     h, w = rgb.shape[:2]
     stride = max(1, int(round(cell)))

@@ -347,7 +347,7 @@ class Detector:
         rgb, cam, factor = self._read_reduced(image, camera)
         if timings is not None:
             timings["read"] = time.perf_counter() - t0
-        matches, _, cell = self.match(rgb, cam, timings)
+        matches, _, cell = self.match(rgb, timings)
         return _to_full_pixels(self.solve(matches, cam, cell, rgb, timings), factor)
 
     def detect_many(
@@ -380,7 +380,7 @@ class Detector:
     def _prepare(self, image: Any, camera: Any) -> tuple[np.ndarray, Camera, int, list[CategoryMatches], float]:
         """The first stage of :meth:`detect_many`: read (reduced), features, matches."""
         rgb, cam, factor = self._read_reduced(image, camera)
-        matches, _, cell = self.match(rgb, cam)
+        matches, _, cell = self.match(rgb)
         return rgb, cam, factor, matches, cell
 
     def _read(self, image: Any, camera: Any) -> tuple[np.ndarray, Camera]:
@@ -445,13 +445,12 @@ class Detector:
             return self.backend(torch.from_numpy(np.ascontiguousarray(rgb))[None])
 
     def match(
-        self, rgb: np.ndarray, camera: Camera, timings: dict[str, float] | None = None
+        self, rgb: np.ndarray, timings: dict[str, float] | None = None
     ) -> tuple[list[CategoryMatches], Any, float]:
         """Features and dense matches of one image.
 
         Args:
             rgb: (H, W, 3) uint8 RGB image.
-            camera: its camera.
             timings: optional dict receiving ``features`` and ``matching`` seconds.
 
         Returns:

@@ -231,7 +231,7 @@ def predict_records(
         image = sample.image if transform is None else transform(sample.image, k)
         cam = sample.camera
         if source == "model":
-            matches, fm, cell = detector.match(image, cam)
+            matches, fm, cell = detector.match(image)
             hc, wc = fm.mean.shape[-2:]
         else:
             H, W = detector.backend.input_size

@@ -191,7 +191,7 @@ def _prepare(path: Path, detector: Any, args: argparse.Namespace, fixed: Any) ->
     else:
         camera = resolve_camera(None, w, h, path=path)
     reduced = camera if factor == 1 else camera.resized(rgb.shape[1], rgb.shape[0])
-    return _Prepared(rgb, factor, camera, reduced, detector.match(rgb, reduced))
+    return _Prepared(rgb, factor, camera, reduced, detector.match(rgb))
 
 
 def _overlay(prep: _Prepared, dets: list[Any], size: int | None) -> Any:
