@@ -6,25 +6,11 @@ import json
 
 import numpy as np
 import pytest
-import torch
 from cuboid_scenes import CAM, write_cuboid_scene
 
 from lightproto.cli import main
-from lightproto.features import build_backend
 from lightproto.imageio import write_image
-from lightproto.modelfile import save_model_file
 from lightproto.prototypes import PrototypeBank
-from lightproto.training import TrainConfig, build_model_file
-
-
-@pytest.fixture(scope="module")
-def model_path(tmp_path_factory):
-    torch.manual_seed(0)
-    backend = build_backend("conv", {"preset": "tiny", "input_size": [96, 128]})
-    bank = PrototypeBank.default(feature_dim=backend.feature_dim, n_vertices=300)
-    path = tmp_path_factory.mktemp("cli_model") / "m.pt"
-    save_model_file(path, build_model_file(backend, bank, TrainConfig(data=("unused",)), {}))
-    return path
 
 
 def test_detect_writes_json_and_overlays_and_reports_bad_files(model_path, tmp_path, capsys):

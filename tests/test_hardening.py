@@ -33,26 +33,14 @@ from lightproto.data.results import read_results
 from lightproto.data.safe_pickle import safe_loads
 from lightproto.detector import CELL_CACHE_SIZE, MAX_THREADS, Detector, DetectorOptions
 from lightproto.errors import DataError
-from lightproto.features import build_backend
 from lightproto.imageio import read_image, write_image
-from lightproto.modelfile import load_model_file, save_model_file
+from lightproto.modelfile import load_model_file
 from lightproto.prototypes import PrototypeBank
 from lightproto.solvers import ColmapOptions, UsacOptions, UsacSolver, extract_instances, refine_9d
 from lightproto.testing import SceneOptions, make_scene
-from lightproto.training import TrainConfig, build_model_file
 
 REPO = Path(__file__).resolve().parents[1]
 K_SKEW = np.array([[500.0, 30.0, 320.0], [0.0, 500.0, 240.0], [0.0, 0.0, 1.0]])
-
-
-@pytest.fixture(scope="module")
-def model_path(tmp_path_factory):
-    torch.manual_seed(0)
-    backend = build_backend("conv", {"preset": "tiny", "input_size": [96, 128]})
-    bank = PrototypeBank.default(feature_dim=backend.feature_dim, n_vertices=300)
-    path = tmp_path_factory.mktemp("hardening_model") / "m.pt"
-    save_model_file(path, build_model_file(backend, bank, TrainConfig(data=("unused",)), {}))
-    return path
 
 
 def _edited_model(model_path: Path, tmp_path: Path, edit) -> Path:
