@@ -562,10 +562,43 @@ def test_dataset_opening_is_lazy(tmp_path):
     folder.mkdir(parents=True)
     for i in range(200):  # files that are not images at all: opening must not read them
         (folder / f"{i:04d}_color.png").write_bytes(b"")
+        (folder / f"{i:04d}_label.pkl").write_bytes(b"")  # the walk checks that the label exists, never reads it
     ds = NOCSDataset(tmp_path, "train")
     assert len(ds) == 200
     with pytest.raises(DataError, match="0007_label.pkl"):
         ds[7]
+
+
+def _interrupt_before_label(prefix: Path, kw: dict) -> None:
+    """Write ``prefix`` as an interrupted write_sample leaves it: every file but the label (the depth is a folder)."""
+    os.makedirs(str(prefix) + "_depth.png")
+    with pytest.raises(DataError, match="cannot write sample"):
+        write_sample(prefix, **kw)
+    assert Path(str(prefix) + "_color.png").is_file() and not is_complete(prefix)
+
+
+@pytest.mark.parametrize("split", [None, "train"])
+def test_dataset_walk_skips_a_half_written_sample(tmp_path, split, caplog):
+    folder = tmp_path / "train" / "00000"
+    kw = _scene(np.random.default_rng(3))
+    write_sample(folder / "0000", **kw)
+    write_sample(folder / "0002", **kw)
+    _interrupt_before_label(folder / "0001", kw)
+    with caplog.at_level("WARNING", logger="lightproto.data.nocs"):
+        ds = NOCSDataset(tmp_path, split=split, camera=Camera(60.0, 60.0, 31.5, 23.5))
+    assert ds.paths == [str(folder / "0000"), str(folder / "0002")]
+    assert "skipped 1 of 3 images without _label.pkl" in caplog.text and "0001" in caplog.text
+    assert [s.num_instances for s in ds] == [3, 3]  # every listed sample reads
+    os.rmdir(folder / "0001_depth.png")
+    write_sample(folder / "0001", **kw)  # a rerun completes it: the walk lists it again
+    assert list_split(tmp_path, split) == [str(folder / f"{i:04d}") for i in range(3)]
+
+
+def test_dataset_walk_keeps_datasets_without_new_files(tmp_path):
+    # A REAL275 / CAMERA25 copy as the field's preprocessing leaves it (fixtures write the files
+    # directly, not through write_sample): every image with a label is listed, as before.
+    truths = [write_camera_train(tmp_path, folder=0, index=i, seed=i) for i in (0, 1)]
+    assert NOCSDataset(tmp_path).paths == [str(t.prefix) for t in truths]
 
 
 def test_dataset_indexing_errors(tmp_path):
