@@ -659,3 +659,21 @@ def test_camera_file_is_used_and_validated(tmp_path):
     (tmp_path / CAMERA_FILE).write_text("{not json")
     with pytest.raises(DataError, match="camera.json"):
         read_camera_file(tmp_path)
+
+
+def test_nocs_package_imports_go_one_way():
+    # layout <- read, write <- dataset: a module may import only the ones below it (no circles)
+    import ast
+
+    import lightproto.data.nocs as pkg
+
+    allowed = {"layout": set(), "read": {"layout"}, "write": {"layout"}, "dataset": {"layout", "read"}}
+    folder = Path(pkg.__file__).parent
+    assert {p.stem for p in folder.glob("*.py")} == set(allowed) | {"__init__"}
+    for name, below in allowed.items():
+        tree = ast.parse((folder / f"{name}.py").read_text())
+        siblings = set()
+        for n in ast.walk(tree):
+            if isinstance(n, ast.ImportFrom) and n.level == 1:  # from .x import y / from . import x
+                siblings |= {n.module.split(".")[0]} if n.module else {a.name for a in n.names}
+        assert siblings <= below, f"{name}.py imports {sorted(siblings - below)}"

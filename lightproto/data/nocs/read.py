@@ -107,8 +107,16 @@ def read_camera_file(root: str | os.PathLike[str], split: str | None = None) -> 
 # ------------------------------------------------------------------------ images
 
 
-def _imread(path: Path, flags: int) -> NDArray[Any]:
-    """Decode a dataset image, refusing one whose header declares more than MAX_IMAGE_PIXELS pixels."""
+def _imread(path: Path, unchanged: bool) -> NDArray[Any]:
+    """Decode a dataset image, refusing one whose header declares more than MAX_IMAGE_PIXELS pixels.
+
+    Args:
+        path: the PNG.
+        unchanged: decode as stored (cv2.IMREAD_UNCHANGED: any channels, 16 bit kept);
+            False decodes to 8-bit BGR (cv2.IMREAD_COLOR).
+    """
+    import cv2  # on the first read: importing lightproto.data loads no OpenCV
+
     from ...imageio import check_pixel_limit, decode_quietly
 
     if not path.is_file():
@@ -118,7 +126,7 @@ def _imread(path: Path, flags: int) -> NDArray[Any]:
         check_pixel_limit(data, str(path))
     except InputError as e:
         raise DataError(f"{path}: {e}") from None
-    img = decode_quietly(data, flags)
+    img = decode_quietly(data, cv2.IMREAD_UNCHANGED if unchanged else cv2.IMREAD_COLOR)
     if img is None:
         raise DataError(f"{path}: cannot decode the image (corrupt or not a PNG)")
     return img
@@ -126,9 +134,7 @@ def _imread(path: Path, flags: int) -> NDArray[Any]:
 
 def read_color(path: Path) -> NDArray[np.uint8]:
     """``_color.png`` -> (H, W, 3) uint8 RGB."""
-    import cv2
-
-    img = _imread(path, cv2.IMREAD_COLOR)
+    img = _imread(path, unchanged=False)
     if img.dtype != np.uint8:
         raise DataError(f"{path}: expected an 8-bit colour image, got {describe(img)}")
     return np.ascontiguousarray(img[..., ::-1])
@@ -136,9 +142,7 @@ def read_color(path: Path) -> NDArray[np.uint8]:
 
 def read_instance_map(path: Path, shape: tuple[int, int]) -> NDArray[np.uint8]:
     """``_mask.png`` -> the (H, W) uint8 instance map (255 = background) of an image of ``shape`` (H, W)."""
-    import cv2
-
-    m = _imread(path, cv2.IMREAD_UNCHANGED)
+    m = _imread(path, unchanged=True)
     if m.ndim == 3:
         if m.shape[2] < 3:
             raise DataError(f"{path}: expected a 1- or 3-channel instance map, got {describe(m)}")
@@ -152,9 +156,7 @@ def read_instance_map(path: Path, shape: tuple[int, int]) -> NDArray[np.uint8]:
 
 def read_depth(path: Path, shape: tuple[int, int]) -> F64:
     """``_depth.png`` (REAL uint16 mm or the CAMERA composite) -> (H, W) float64 metres, 0 = no depth."""
-    import cv2
-
-    raw = _imread(path, cv2.IMREAD_UNCHANGED)
+    raw = _imread(path, unchanged=True)
     if raw.shape[:2] != shape or (raw.ndim == 2 and raw.dtype != np.uint16) or (raw.ndim == 3 and raw.shape[2] < 3):
         raise DataError(f"{path}: expected {shape} uint16 mm or a 3-channel CAMERA composite, got {describe(raw)}")
     return decode_depth(raw)
@@ -162,10 +164,8 @@ def read_depth(path: Path, shape: tuple[int, int]) -> F64:
 
 def read_nocs(path: Path, instance_map: NDArray[np.uint8]) -> F64:
     """``_coord.png`` -> (H, W, 3) float64 object coordinates, NaN where ``instance_map`` is background."""
-    import cv2
-
     shape = instance_map.shape
-    raw = _imread(path, cv2.IMREAD_COLOR)
+    raw = _imread(path, unchanged=False)
     if raw.shape[:2] != shape or raw.dtype != np.uint8:
         raise DataError(f"{path}: expected a ({shape[0]}, {shape[1]}, 3) 8-bit NOCS map, got {describe(raw)}")
     nocs = decode_nocs(raw)
