@@ -57,16 +57,10 @@ from typing import Any
 import numpy as np
 import torch
 
-from lightproto.losses import dice_loss, sample_at_cells, vertex_contrastive_loss
-from lightproto.training import (
-    TrainConfig,
-    _open_datasets,
-    _param_groups,
-    annotate,
-    compute_losses,
-    parse_dataset_spec,
-    train,
-)
+from lightproto.training import TrainConfig, annotate, compute_losses, parse_dataset_spec, train
+from lightproto.training.data import open_datasets
+from lightproto.training.loop import param_groups
+from lightproto.training.losses import dice_loss, sample_at_cells, vertex_contrastive_loss
 
 #: Variants of ``table``: name -> TrainConfig overrides.
 RECIPES: dict[str, dict[str, Any]] = {
@@ -144,14 +138,14 @@ def _step_setup(data: str, preset: str, size: tuple[int, int], norm: str, batch_
     bank = PrototypeBank.default(feature_dim=backend.feature_dim, seed=0, n_vertices=1000)
     vf = torch.nn.Parameter(torch.from_numpy(np.asarray(bank.features, np.float32).copy()))
     config = TrainConfig(data=(data,))
-    opt = torch.optim.AdamW(_param_groups(backend, vf, config.weight_decay), lr=1e-4)
+    opt = torch.optim.AdamW(param_groups(backend, vf, config.weight_decay), lr=1e-4)
     return {"backend": backend, "bank": bank, "vf": vf, "opt": opt,
             "valid": torch.from_numpy(np.asarray(bank.valid).copy()),
             "vertices": torch.from_numpy(np.asarray(bank.vertices_padded, np.float32).copy())}
 
 
 def _batch(data: str, bank: Any, size: tuple[int, int], stride: int, batch_size: int) -> list[Any]:
-    ds = _open_datasets([data])[0]
+    ds = open_datasets([data])[0]
     return [annotate(ds[i], bank, size, stride) for i in range(batch_size)]
 
 
@@ -243,8 +237,8 @@ def step_cost(config: TrainConfig, steps: int = 5) -> float:
     vf = torch.nn.Parameter(torch.from_numpy(np.asarray(bank.features, np.float32).copy()))
     valid = torch.from_numpy(np.asarray(bank.valid).copy())
     verts = torch.from_numpy(np.asarray(bank.vertices_padded, np.float32).copy())
-    opt = torch.optim.AdamW(_param_groups(backend, vf, config.weight_decay), lr=config.lr)
-    datasets = _open_datasets(config.data)
+    opt = torch.optim.AdamW(param_groups(backend, vf, config.weight_decay), lr=config.lr)
+    datasets = open_datasets(config.data)
     data = AnnotatedImages(datasets, bank, backend.input_size, backend.stride,
                            PhotometricAugment() if config.augment else None, config.seed)
     keys = list(MixSampler([len(d) for d in datasets], config.weights, config.seed, 0, (steps + 1) * config.batch_size))

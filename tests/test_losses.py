@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from lightproto.losses import KAPPA, dice_loss, sample_at_cells, vertex_contrastive_loss
+from lightproto.training.losses import KAPPA, dice_loss, sample_at_cells, vertex_contrastive_loss
 
 
 def test_sample_at_cells_hits_cell_centres_and_interpolates():
@@ -85,7 +85,7 @@ def _loss_case(seed=0, C=3, V=9, D=6, N=70):
 
 
 def test_gather_bilinear_equals_grid_sample_per_map_values_and_gradients():
-    from lightproto.losses import gather_bilinear
+    from lightproto.training.losses import gather_bilinear
 
     g = torch.Generator().manual_seed(0)
     maps = torch.randn(3, 5, 6, 7, generator=g, dtype=torch.float64, requires_grad=True)
@@ -104,7 +104,7 @@ def test_gather_bilinear_equals_grid_sample_per_map_values_and_gradients():
 
 
 def test_gather_cells_reads_whole_cells_of_the_batch():
-    from lightproto.losses import gather_cells
+    from lightproto.training.losses import gather_cells
 
     maps = torch.randn(2, 3, 4, 5)
     flat = torch.tensor([0, 7, 20 + 19, 20 + 6])
@@ -115,7 +115,7 @@ def test_gather_cells_reads_whole_cells_of_the_batch():
 
 
 def test_blocked_loss_equals_dense_logits_values_and_gradients(monkeypatch):
-    import lightproto.losses as losses
+    import lightproto.training.losses as losses
 
     monkeypatch.setattr(losses, "LOSS_BLOCK_ROWS", 16)  # 70 rows: 5 blocks, the last one partial
     vf, valid, feats, cats, verts = _loss_case()
@@ -127,8 +127,8 @@ def test_blocked_loss_equals_dense_logits_values_and_gradients(monkeypatch):
 
 
 def test_soft_loss_equals_explicit_soft_cross_entropy_and_one_hot_equals_hard(monkeypatch):
-    import lightproto.losses as losses
-    from lightproto.losses import soft_contrastive_loss, soft_vertex_targets
+    import lightproto.training.losses as losses
+    from lightproto.training.losses import soft_contrastive_loss, soft_vertex_targets
 
     monkeypatch.setattr(losses, "LOSS_BLOCK_ROWS", 32)
     vf, valid, feats, cats, verts = _loss_case(1)
@@ -147,7 +147,7 @@ def test_soft_loss_equals_explicit_soft_cross_entropy_and_one_hot_equals_hard(mo
 
 
 def test_soft_vertex_targets_are_the_normalised_gaussian_over_the_own_category():
-    from lightproto.losses import soft_vertex_targets
+    from lightproto.training.losses import soft_vertex_targets
 
     rng = np.random.default_rng(3)
     vertices = rng.normal(size=(2, 5, 3))
@@ -166,7 +166,7 @@ def test_soft_vertex_targets_are_the_normalised_gaussian_over_the_own_category()
 
 
 def test_foreground_bce_teaches_an_object_free_image_where_dice_does_not():
-    from lightproto.losses import dice_loss, foreground_bce_loss
+    from lightproto.training.losses import dice_loss, foreground_bce_loss
 
     # an image without objects, 700 of its 6912 cells wrongly predicted as foreground (p = 0.9)
     p = torch.full((1, 72, 96), 0.01)

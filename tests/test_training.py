@@ -150,7 +150,7 @@ def test_validation_during_training_logs_metrics_at_the_best_threshold(scenes, t
 
 def _legacy_losses(backend, vf, valid, batch, config, rng):
     """The previous vertex losses: one grid_sample per object, dense logits (same row draws as compute_losses)."""
-    from lightproto.losses import dice_loss, sample_at_cells
+    from lightproto.training.losses import dice_loss, sample_at_cells
 
     fm = backend(torch.from_numpy(np.stack([a.image for a in batch])))
     C, V, D = vf.shape
@@ -312,13 +312,79 @@ def test_resume_continues_the_same_schedule(scenes, tmp_path):
 # Process-wide state, resume checks
 
 
-def test_train_leaves_torch_global_rng_and_threads_as_they_were(scenes, tmp_path):
+def test_train_scopes_its_threads_and_seed_and_restores_them_also_when_it_fails(scenes, tmp_path, monkeypatch):
+    import lightproto.training.loop as loop
+    from lightproto.training import compute_losses
+
     before_threads = torch.get_num_threads()
+    wanted = 1 if before_threads != 1 else 2
+    seen = []
+
+    def spy(*args, **kwargs):  # the thread count and random state inside the run
+        seen.append((torch.get_num_threads(), torch.get_rng_state()))
+        return compute_losses(*args, **kwargs)
+
+    monkeypatch.setattr(loop, "compute_losses", spy)
     torch.manual_seed(1234)
     state = torch.get_rng_state()
-    train(_config(scenes, iterations=1, threads=1 if before_threads != 1 else 2), tmp_path / "r", progress=False)
+    train(_config(scenes, iterations=1, threads=wanted), tmp_path / "r", progress=False)
+    assert [n for n, _ in seen] == [wanted]
+    assert not torch.equal(seen[0][1], state)  # the run draws from its own seeded generator
     assert torch.get_num_threads() == before_threads
     assert torch.equal(torch.get_rng_state(), state)
+    # A run that fails inside (nothing to resume) restores them too.
+    with pytest.raises(InputError, match="resume"):
+        train(_config(scenes, threads=wanted), tmp_path / "nothing", resume=True, progress=False)
+    assert torch.get_num_threads() == before_threads
+    assert torch.equal(torch.get_rng_state(), state)
+
+
+def test_torch_threads_of_overlapping_runs_restore_the_host_count(caplog):
+    import threading
+
+    from lightproto.training.loop import torch_threads
+
+    host = torch.get_num_threads()
+    first, second = (1, 2) if host != 1 else (2, 3)
+    inside, errors = [], []
+
+    def other_run():
+        try:
+            with torch_threads(second):
+                inside.append(torch.get_num_threads())
+        except Exception as exc:  # noqa: BLE001 - reported by the assertion below
+            errors.append(exc)
+
+    with caplog.at_level("WARNING", logger="lightproto.training.loop"), torch_threads(first):
+        worker = threading.Thread(target=other_run)
+        worker.start()
+        worker.join()
+        assert torch.get_num_threads() == first  # the second run changed nothing
+    assert errors == []
+    assert inside == [first]  # it ran at the count in force, and said so
+    assert "another run in this process holds torch at" in caplog.text
+    assert torch.get_num_threads() == host
+    seen_by_a_new_thread = []
+    probe = threading.Thread(target=lambda: seen_by_a_new_thread.append(torch.get_num_threads()))
+    probe.start()
+    probe.join()
+    assert seen_by_a_new_thread == [host]
+
+
+def test_old_import_paths_re_export_the_same_objects():
+    import lightproto.losses as old_losses
+    import lightproto.training as training
+    import lightproto.training.losses as losses
+
+    for name in old_losses.__all__:
+        assert getattr(old_losses, name) is getattr(losses, name), name
+    for name in ("TrainConfig", "AnnotatedImages", "MixSampler", "annotate", "Annotation", "CellTargets",
+                 "compute_losses", "lr_at", "train", "build_model_file", "canonical_rotations", "parse_dataset_spec",
+                 "TARGETS", "SCHEDULES", "RESUMABLE_CHANGES", "ONE_CYCLE_START", "VAL_THRESHOLDS", "KAPPA",
+                 "dice_loss", "foreground_bce_loss", "gather_bilinear", "gather_cells", "soft_contrastive_loss",
+                 "soft_vertex_targets", "vertex_contrastive_loss"):
+        assert hasattr(training, name), name
+    assert training.dice_loss is losses.dice_loss
 
 
 @pytest.fixture(scope="module")
@@ -397,14 +463,14 @@ def test_resume_refuses_a_foreign_checkpoint_and_another_configuration(resumable
 
 def test_param_groups_leave_out_frozen_parameters_whatever_the_backend_lists():
     from lightproto.features import build_backend
-    from lightproto.training import _param_groups
+    from lightproto.training.loop import param_groups
 
     backend = build_backend("conv", SMALL)
     for p in backend.stem.parameters():
         p.requires_grad_(False)
     backend.trainable_parameters = lambda: list(backend.parameters())  # a backend that lists its frozen trunk too
     vf = torch.nn.Parameter(torch.zeros(2, 3, 4))
-    groups = _param_groups(backend, vf, 0.05)
+    groups = param_groups(backend, vf, 0.05)
     grouped = {id(p) for g in groups for p in g["params"]}
     assert not grouped & {id(p) for p in backend.stem.parameters()}
     assert id(vf) in grouped and all(g["params"] for g in groups)
@@ -448,8 +514,8 @@ def test_losses_of_a_batch_without_objects_are_finite(scenes, targets):
 
 
 def test_fg_bce_weight_adds_the_foreground_bce_to_the_total(scenes):
-    from lightproto.losses import foreground_bce_loss
     from lightproto.training import compute_losses
+    from lightproto.training.losses import foreground_bce_loss
 
     backend, _, vf, valid, batch = _batch_and_model(scenes)
     plain = compute_losses(backend, vf, valid, batch, _config(scenes), np.random.default_rng(5))

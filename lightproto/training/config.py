@@ -1,0 +1,152 @@
+"""The configuration of a training run, validated when it is built."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any
+
+from ..errors import InputError, check_range
+from ..features.base import check_choice
+from .losses import KAPPA
+from .schedule import SCHEDULES
+
+__all__ = ["TARGETS", "RESUMABLE_CHANGES", "TrainConfig"]
+
+#: Accepted values of ``TrainConfig.targets``.
+TARGETS: tuple[str, ...] = ("vertices", "cells-hard", "cells-soft")
+#: ``TrainConfig`` fields a resumed run may change: they do not change what is trained.
+RESUMABLE_CHANGES: frozenset[str] = frozenset(
+    {"threads", "workers", "log_every", "checkpoint_every", "val_data", "val_every", "val_images", "inference"}
+)
+
+
+def _check_optional_count(name: str, value: Any) -> None:
+    """Raise InputError unless ``value`` is None (no limit) or an integer >= 1."""
+    if value is not None:
+        check_range(name, value, 1, None, integer=True)
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Everything a training run depends on; stored in the model file's ``meta``.
+
+    Attributes:
+        data: dataset roots, each optionally ``ROOT::SPLIT`` (e.g. ``synth::train``).
+        weights: sampling weight per dataset (None = proportional to size). The paper's
+            REAL275 recipe is 1 real : 3 synthetic.
+        backend: registry name of the feature backend.
+        backend_config: its configuration (e.g. ``{"preset": "small"}``).
+        iterations: optimiser steps.
+        batch_size: images per step.
+        lr: peak learning rate (paper 1e-4).
+        eta_min: final learning rate of the cosine (paper 1e-7).
+        warmup: linear warm-up iterations from 0 (official code 500).
+        weight_decay: AdamW weight decay on weights and vertex features (paper 0.05).
+        kappa: logit scale of the contrastive loss.
+        mask_weight: weight of the dice loss (paper 1.0).
+        fg_bce_weight: weight of a per-cell binary cross-entropy on the foreground maps, beside
+            the dice loss (0 = the paper's dice only). Needed when the data holds images without
+            objects (``lightproto synth --negatives``): on those the dice gradient vanishes
+            (:func:`~lightproto.training.losses.foreground_bce_loss`).
+        max_vertices_per_object: visible vertices sampled per object and branch (bounds
+            memory; None = all); ``targets="vertices"`` only.
+        targets: what the contrastive loss is trained on (:data:`TARGETS`): ``"vertices"``,
+            the paper's loss at the projections of the visible vertices; ``"cells-hard"``,
+            every map cell owned by exactly one object (the paper's occlusion rule) towards
+            the prototype vertex nearest to its ray's hit point; ``"cells-soft"``, the same
+            cells towards a Gaussian over their category's vertices by 3D distance from the
+            hit point (``soft_sigma``).
+        soft_sigma: standard deviation of the ``cells-soft`` Gaussian, as a fraction of the
+            prototype's diagonal.
+        max_cells_per_object: owned cells sampled per object and branch for the cell targets
+            (bounds memory and time; None = all).
+        schedule: :data:`SCHEDULES`: ``"cosine"``, linear warm-up from 0 over ``warmup``
+            iterations then cosine to ``eta_min`` (the official code); ``"one-cycle"``, a
+            cosine ramp from ``lr / 25`` to ``lr`` over ``warmup`` iterations then cosine to
+            ``eta_min``. Both reach ``eta_min`` at ``iterations``; see :func:`lr_at`.
+        n_vertices: prototype vertices per category (paper 1000).
+        augment: photometric augmentation on/off.
+        seed: seeds initialisation, sampling and augmentation.
+        threads: torch intra-op threads (None = torch's default).
+        workers: data-loading worker processes (0 = in the main process).
+        log_every, checkpoint_every: iterations between log lines and checkpoints.
+        val_data: a dataset ``ROOT::SPLIT`` for validation, or None.
+        val_every: iterations between validations (0 = only at the end when val_data is set).
+        val_images: images per validation.
+        inference: inference defaults written into the model file.
+        init_from: a model file (or "default") whose backend weights and vertex features
+            start the training (fine-tuning on your own data); its backend configuration and
+            prototypes replace ``backend``, ``backend_config`` and ``n_vertices``.
+    """
+
+    data: tuple[str, ...]
+    weights: tuple[float, ...] | None = None
+    backend: str = "conv"
+    backend_config: dict[str, Any] = field(default_factory=lambda: {"preset": "small"})
+    iterations: int = 10000
+    batch_size: int = 8
+    lr: float = 1e-4
+    eta_min: float = 1e-7
+    warmup: int = 500
+    weight_decay: float = 0.05
+    kappa: float = KAPPA
+    mask_weight: float = 1.0
+    fg_bce_weight: float = 0.0
+    max_vertices_per_object: int | None = 256
+    targets: str = "vertices"
+    soft_sigma: float = 0.05
+    max_cells_per_object: int | None = 256
+    schedule: str = "cosine"
+    n_vertices: int = 1000
+    augment: bool = True
+    seed: int = 0
+    threads: int | None = None
+    workers: int = 1
+    log_every: int = 20
+    checkpoint_every: int = 1000
+    val_data: str | None = None
+    val_every: int = 0
+    val_images: int = 50
+    inference: dict[str, Any] = field(default_factory=dict)
+    init_from: str | None = None
+
+    def __post_init__(self) -> None:
+        if isinstance(self.data, str) or not self.data:
+            raise InputError(f"data must be a non-empty sequence of dataset roots, got {self.data!r}")
+        object.__setattr__(self, "data", tuple(str(d) for d in self.data))
+        if self.weights is not None:
+            if len(self.weights) != len(self.data) or any(not (w >= 0) for w in self.weights) or sum(self.weights) <= 0:
+                raise InputError(
+                    f"weights must be {len(self.data)} non-negative numbers with a positive sum, got {self.weights!r}"
+                )
+            object.__setattr__(self, "weights", tuple(float(w) for w in self.weights))
+        check_range("iterations", self.iterations, 1, None, integer=True)
+        check_range("batch_size", self.batch_size, 1, None, integer=True)
+        check_range("lr", self.lr, 0.0, None, low_open=True)
+        check_range("eta_min", self.eta_min, 0.0, self.lr)
+        check_range("warmup", self.warmup, 0, None, integer=True)
+        check_range("weight_decay", self.weight_decay, 0.0, None)
+        check_range("kappa", self.kappa, 0.0, None, low_open=True)
+        check_range("mask_weight", self.mask_weight, 0.0, None)
+        check_range("fg_bce_weight", self.fg_bce_weight, 0.0, None)
+        _check_optional_count("max_vertices_per_object", self.max_vertices_per_object)
+        check_choice("targets", self.targets, TARGETS)
+        check_range("soft_sigma", self.soft_sigma, 0.0, None, low_open=True)
+        _check_optional_count("max_cells_per_object", self.max_cells_per_object)
+        check_choice("schedule", self.schedule, SCHEDULES)
+        check_range("n_vertices", self.n_vertices, 24, None, integer=True)
+        check_range("seed", self.seed, 0, 2**31 - 1, integer=True)
+        _check_optional_count("threads", self.threads)
+        check_range("workers", self.workers, 0, None, integer=True)
+        check_range("log_every", self.log_every, 1, None, integer=True)
+        check_range("checkpoint_every", self.checkpoint_every, 1, None, integer=True)
+        check_range("val_every", self.val_every, 0, None, integer=True)
+        check_range("val_images", self.val_images, 1, None, integer=True)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready dict of the fields."""
+        d = dataclasses.asdict(self)
+        d["data"] = list(self.data)
+        d["weights"] = None if self.weights is None else list(self.weights)
+        return d
