@@ -91,6 +91,11 @@ def _write_record(logf: IO[str], record: dict[str, Any]) -> None:
     logf.flush()
 
 
+def _log_validation(logf: IO[str], backend: Any, bank: Any, vf: nn.Parameter, config: TrainConfig, it: int) -> None:
+    """Validate the model at iteration ``it`` (:func:`~lightproto.training.validate.validate`) and log its line."""
+    _write_record(logf, {"iteration": it, "val": validate(backend, bank, vf, config, it)})
+
+
 def param_groups(backend: FeatureBackend, vertex_features: nn.Parameter, weight_decay: float) -> list[dict[str, Any]]:
     """AdamW groups: decay on conv / linear / attention weights and vertex features only (C.4)."""
     decay: list[nn.Parameter] = [vertex_features]
@@ -215,14 +220,14 @@ def _train(config: TrainConfig, out: Path, resume: bool, progress: bool, stop_at
             if it % config.checkpoint_every == 0 or it == end:
                 save_checkpoint(ckpt_path, backend, vertex_features, optimizer, it, wall_before + elapsed, config)
             if config.val_data and config.val_every and it % config.val_every == 0 and it < config.iterations:
-                _write_record(logf, {"iteration": it, "val": validate(backend, bank, vertex_features, config, it)})
+                _log_validation(logf, backend, bank, vertex_features, config, it)
     bar.close()
     wall = wall_before + (time.perf_counter() - t0)
     trained = trained_bank(bank, vertex_features)
     backend.eval()
     if config.val_data:
         with open(log_path, "a", encoding="utf-8") as logf:
-            _write_record(logf, {"iteration": it, "val": validate(backend, bank, vertex_features, config, it)})
+            _log_validation(logf, backend, bank, vertex_features, config, it)
     meta = {"iterations": it, "wall_s": round(wall, 1), "torch": str(torch.__version__)}
     model_path = out / "model.pt"
     save_model_file(model_path, build_model_file(backend, trained, config, meta))
