@@ -234,10 +234,8 @@ def predict_records(
             matches, fm, cell = detector.match(image)
             hc, wc = fm.mean.shape[-2:]
         else:
-            H, W = detector.backend.input_size
             h, w = image.shape[:2]
-            stride = int(detector.backend.stride)
-            cell = stride * float(np.sqrt((w / W) * (h / H)))
+            cell = detector.cell_size((h, w))
             s_int = max(int(round(cell)), 1)
             hc, wc = h // s_int, w // s_int
             matches = oracle_matches(sample, detector.bank, s_int, (hc, wc))
@@ -265,9 +263,7 @@ def _cell_pixels_of(matches: Sequence[CategoryMatches], hc: int, wc: int, cell: 
     """(hc, wc, 2) pixel centres of the cell grid used by ``matches``."""
     if oracle:
         return cell_centers(hc, wc, int(round(cell)))
-    H, W = detector.backend.input_size
-    h, w = image_hw
-    return detector._cell_pixels(hc, wc, int(detector.backend.stride), w / W, h / H)
+    return detector.cell_pixels(image_hw, (hc, wc))
 
 
 def evaluate_detector(detector: Any, root: str, split: str | None, limit: int | None = None, protocol: str = "unidp",

@@ -225,6 +225,8 @@ def box_iou(
     kept (NaN values are ignored, as by the evaluators' running max that starts at 0).
 
     Pass metric RTs for the IoU and :func:`normalize_rt` of both RTs for the NIoU (sizes unchanged).
+    (The image-plane IoU of 2D boxes that the detector's suppression uses is
+    :func:`lightproto.solvers.suppress.box_iou_2d`.)
 
     Args:
         pred_RT: (4, 4) or (N, 4, 4) float64, prediction, object -> camera.

@@ -1,4 +1,4 @@
-"""Pose solvers: single-model PnP, multi-instance extraction and 9D refinement.
+"""Pose solvers: single-model PnP, multi-instance extraction, 9D refinement and suppression.
 
 Usable on their own with any 2D/3D correspondences; this package imports numpy,
 scipy and OpenCV only (pycolmap on first use of the "colmap" solver), never torch.
@@ -41,6 +41,7 @@ from .pose import (
     reprojection_errors,
 )
 from .refine import Refined9D, RefineOptions, refine_9d, refine_9d_many
+from .suppress import box_iou_2d, suppress_duplicate_translations, suppress_overlapping_boxes_2d
 
 __all__ = [
     "PoseSolver",
@@ -63,6 +64,9 @@ __all__ = [
     "tanimoto",
     "truncated_preferences",
     "suppress_duplicates",
+    "suppress_duplicate_translations",
+    "suppress_overlapping_boxes_2d",
+    "box_iou_2d",
     "RefineOptions",
     "Refined9D",
     "refine_9d",

@@ -40,7 +40,7 @@ single-model robust solver:
    ``max_instances`` models or ``max_proposals`` proposals.
 
 After :func:`~lightproto.solvers.refine_9d`, two models of one instance can converge to one
-pose: :func:`suppress_duplicates` removes them.
+pose: :func:`~lightproto.solvers.suppress.suppress_duplicate_translations` removes them.
 
 Units: pixels are full-image pixels. 3D distances (``coherence_radius``, ``dup_distance``,
 ``front_margin``) are in "object diagonals": multiples of the diagonal of the bounding
@@ -69,6 +69,10 @@ from ..errors import InputError, check_range
 from ..types import F64, PoseHypothesis
 from ._options import C_INT_MAX, Interval, validate_options
 from .pose import PoseSolver, UsacSolver, _check_pair, _errors, _lm, _solver_K, _spread_ok, one_blas_thread
+from .suppress import suppress_duplicate_translations
+
+#: The old name of :func:`~lightproto.solvers.suppress.suppress_duplicate_translations`.
+suppress_duplicates = suppress_duplicate_translations
 
 __all__ = [
     "ExtractOptions",
@@ -435,7 +439,7 @@ class _Model:
 def _check_extract_args(solver: Any, min_points: Any, max_instances: Any, options: Any) -> ExtractOptions:
     if not isinstance(solver, PoseSolver):
         raise InputError(
-            f"solver must implement PoseSolver (threshold, estimate, residuals), got {type(solver).__name__}"
+            f"solver must implement PoseSolver (threshold, estimate, residuals, with_seed), got {type(solver).__name__}"
         )
     check_range("min_points", min_points, 4, C_INT_MAX, integer=True)
     check_range("max_instances", max_instances, 1, C_INT_MAX, integer=True)
@@ -463,7 +467,7 @@ class _Scene:
     corners3d: F64
     diagonal: float
     rng: np.random.Generator
-    solver: Any
+    solver: PoseSolver
     stats: ExtractionStats
     available: NDArray[np.bool_] = field(default_factory=lambda: np.zeros(0, bool))
     compound: F64 = field(default_factory=lambda: np.zeros(0))
@@ -476,8 +480,7 @@ class _Scene:
             rows = rows[self.coherent[rows]]
         if o.proposal_cap is not None and len(rows) > o.proposal_cap:
             rows = np.sort(self.rng.choice(rows, size=o.proposal_cap, replace=False))
-        reseed = getattr(self.solver, "with_seed", None)
-        solver = self.solver if reseed is None else reseed(int(self.rng.integers(2**31 - 1)))
+        solver = self.solver.with_seed(int(self.rng.integers(2**31 - 1)))
         if len(rows) < self.min_points:
             return None
         hyp = solver.estimate(self.p2[rows], self.p3[rows], self.K)
@@ -730,39 +733,6 @@ def _reassign(
         hyps.append(PoseHypothesis(R, t, inl, float(np.count_nonzero(inl))))
     hyps.sort(key=lambda h: -h.score)
     return hyps
-
-
-def suppress_duplicates(translations: ArrayLike, scores: ArrayLike, min_distance: float = 0.2) -> list[int]:
-    """Greedy centre-distance suppression of poses, for use after the 9D refinement.
-
-    Two 6D models of one instance can pass the extraction's duplicate tests when one of
-    them is badly off (a wrong face) and then converge to the same pose in
-    :func:`~lightproto.solvers.refine_9d`. This keeps the poses in order of decreasing
-    score and drops each whose centre lies within ``min_distance`` of a kept one (the
-    extraction's ``dup_distance``).
-
-    Args:
-        translations: (M, 3) float64 pose centres, unit of the object points.
-        scores: (M,) support of each pose (e.g. its number of inliers).
-        min_distance: least distance between kept centres, >= 0.
-
-    Returns:
-        Indices of the kept poses, highest score first.
-
-    Example:
-        >>> suppress_duplicates([[0., 0., 2.], [0.05, 0., 2.], [1., 0., 2.]], [100, 300, 50])
-        [1, 2]
-    """
-    t = np.asarray(translations, dtype=np.float64).reshape(-1, 3)
-    sc = np.asarray(scores, dtype=np.float64).reshape(-1)
-    if len(sc) != len(t):
-        raise InputError(f"scores must have {len(t)} entries like translations, got {len(sc)}")
-    check_range("min_distance", min_distance, 0.0, None)
-    kept: list[int] = []
-    for i in np.argsort(-sc, kind="stable"):
-        if all(np.linalg.norm(t[i] - t[j]) >= min_distance for j in kept):
-            kept.append(int(i))
-    return kept
 
 
 def extract_instances(

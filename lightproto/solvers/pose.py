@@ -92,8 +92,8 @@ class PoseSolver(Protocol):
     """What :func:`~lightproto.solvers.extract_instances` needs from a single-model PnP solver.
 
     A solver holds its options only; ``estimate`` leaves it unchanged, so one solver
-    serves every image. Solvers that also offer ``with_seed(seed) -> PoseSolver`` get a
-    fresh seed for every proposal of the multi-instance extraction.
+    serves every image. The extraction asks :meth:`with_seed` for a freshly seeded copy
+    before every proposal, so its proposals are independent yet repeatable.
     """
 
     @property
@@ -107,6 +107,14 @@ class PoseSolver(Protocol):
 
     def residuals(self, points2d: ArrayLike, points3d: ArrayLike, K: Any, hyp: PoseHypothesis) -> F64:
         """(N,) reprojection errors in pixels of the points under ``hyp``."""
+        ...
+
+    def with_seed(self, seed: int | None) -> PoseSolver:
+        """The same solver with its random generator seeded by ``seed`` (None: nondeterministic).
+
+        It returns a new solver and leaves this one unchanged; a solver without randomness
+        may return itself.
+        """
         ...
 
 
@@ -422,7 +430,7 @@ class _WrappedSolver:
         return float(self.options.threshold)
 
     def with_seed(self, seed: int | None) -> Any:
-        """The same solver with another seed (used per proposal by the extraction)."""
+        """The same solver with another seed (:meth:`PoseSolver.with_seed`; per proposal in the extraction)."""
         return type(self)(dataclasses.replace(self.options, seed=seed))
 
     def residuals(self, points2d: ArrayLike, points3d: ArrayLike, K: Any, hyp: PoseHypothesis) -> F64:

@@ -1,4 +1,4 @@
-"""The detector: feature backend -> dense matching -> multi-instance 6D -> 9D -> detections.
+"""The detector and its per-image flow: feature backend -> dense matching -> 6D -> 9D -> detections.
 
 :class:`Detector` wires a feature backend (:mod:`lightproto.features`), the prototype
 bank, dense matching (:mod:`lightproto.matching`) and the solvers
@@ -10,11 +10,9 @@ Coordinates: the image is resized to the backend's input size and the camera wit
 feature cell centres are mapped back to the caller's pixels, and the solvers run with the
 caller's K, so every output is in the caller's image and camera.
 
-Score of a detection: ``coverage * similarity``, where ``coverage`` is the number of
-inlier cells divided by the number of feature cells that the detected 3D box covers in
-the image (clipped to [0, 1]; occlusion lowers it), and ``similarity`` is the mean cosine
-similarity of the inlier matches (clipped to [0, 1]). A whole, well-matched object
-scores near 1; a fragment or a weak match low.
+Score of a detection: see :mod:`lightproto.detector.scoring`. Options:
+:mod:`lightproto.detector.options`; model files: :mod:`lightproto.detector.model`;
+suppression across categories: :mod:`lightproto.solvers.suppress`.
 
 JSON schema of :meth:`lightproto.types.Detection.to_dict` (one object per detection)::
 
@@ -28,6 +26,7 @@ JSON schema of :meth:`lightproto.types.Detection.to_dict` (one object per detect
 from __future__ import annotations
 
 import collections
+import contextlib
 import dataclasses
 import functools
 import logging
@@ -35,123 +34,35 @@ import os
 import threading
 import time
 import warnings
-from collections.abc import Callable, Iterable, Sequence, Sized
-from dataclasses import dataclass
-from pathlib import Path
+from collections.abc import Callable, Iterable, Iterator, Sequence, Sized
 from typing import TYPE_CHECKING, Any
 
 import cv2
 import numpy as np
 
-from .errors import C_INT_MAX, InputError, ModelError, as_image, as_K, check_range, describe
-from .geometry import apply_intrinsics, box_corners, cell_centers, project_points, transform_points
-from .matching import CategoryMatches, MatchOptions, match_features
-from .types import F64, Camera, Detection, PoseHypothesis
+from .._scoped import SharedSetting
+from ..errors import InputError, ModelError, as_image, as_K, check_range, describe
+from ..geometry import apply_intrinsics, box_corners, cell_centers, transform_points
+from ..matching import CategoryMatches, match_features
+from ..solvers.suppress import suppress_duplicate_translations, suppress_overlapping_boxes_2d
+from ..types import F64, Camera, Detection, PoseHypothesis
+from .model import load_model
+from .options import DetectorOptions
+from .scoring import detection_score
 
 if TYPE_CHECKING:
-    from .solvers import RefineOptions
+    from ..solvers import RefineOptions
 
-__all__ = [
-    "DetectorOptions", "Detector", "detect", "default_detector", "resolve_camera", "as_camera", "DEFAULT_MODEL",
-    "ScaleEstimator", "box_iou", "suppress_across_categories", "MAX_THREADS", "CELL_CACHE_SIZE", "MAX_INPUT_SIDE",
-]
+__all__ = ["Detector", "detect", "default_detector", "resolve_camera", "as_camera", "ScaleEstimator", "CELL_CACHE_SIZE"]
 
 log = logging.getLogger(__name__)
-
-#: Path of the shipped default model file.
-DEFAULT_MODEL = Path(__file__).resolve().parent / "models" / "default.pt"
-
-#: Most torch threads :attr:`DetectorOptions.threads` accepts: the machine's CPU count
-#: (more intra-op threads than cores only adds contention).
-MAX_THREADS: int = max(1, os.cpu_count() or 1)
 
 #: Most cell grids a :class:`Detector` keeps (one per distinct image size, about 100 KB
 #: each); the least recently used one is dropped beyond that.
 CELL_CACHE_SIZE: int = 32
 
-#: Longest side in pixels of a model file's backend input size (``input_size``); a
-#: 4096 x 4096 input already needs gigabytes of activations.
-MAX_INPUT_SIDE: int = 4096
-
 #: A scale estimator: ``(category, detection with the mean scale, image) -> scale in metres``.
 ScaleEstimator = Callable[[str, Detection, np.ndarray], float]
-
-
-@dataclass(frozen=True)
-class DetectorOptions:
-    """Inference options of a :class:`Detector` (defaults come from the model file).
-
-    Attributes:
-        fg_threshold: t1 on the foreground maps (paper 0.5).
-        similarity_threshold: t2 on the mean-branch similarity (paper 0.7).
-        instance_similarity_threshold: t2 of the instance branch.
-        pnp_threshold_cells: 6D inlier threshold in feature cells; the pixel threshold is
-            this times the cell size in the caller's image (2 cells = 8 px at stride 4,
-            SOLVER_NOTES 4.2).
-        refine_threshold_cells: 9D inlier threshold in feature cells.
-        min_points: least inliers of an instance (Progressive-X's 32).
-        max_instances: most instances per category.
-        categories: category names to look for (None = all of the model's).
-        solver: "usac" or "colmap".
-        max_iters: RANSAC iterations per proposal.
-        confidence: RANSAC confidence.
-        refine: run the 9D refinement (False keeps the mean aspect).
-        cross_category_iou: drop a detection whose projected box overlaps a better-scoring
-            detection of another category by at least this IoU (one object, one
-            category; 0.5 by default); None keeps all, as the paper does (it suppresses only within
-            a category).
-        seed: seeds every random choice of the solvers.
-        threads: torch intra-op threads for the backend, at most :data:`MAX_THREADS` (None =
-            leave torch's setting). ``torch.set_num_threads`` is process-wide, so only the
-            caller sets it: a model file's ``threads`` default is ignored.
-
-    Integer options are bounded by the C ``int`` the solvers take (2**31 - 1).
-    """
-
-    fg_threshold: float = 0.5
-    similarity_threshold: float = 0.7
-    instance_similarity_threshold: float = 0.7
-    pnp_threshold_cells: float = 2.0
-    refine_threshold_cells: float = 2.0
-    min_points: int = 32
-    max_instances: int = 10
-    categories: tuple[str, ...] | None = None
-    solver: str = "usac"
-    max_iters: int = 1000
-    confidence: float = 0.999
-    refine: bool = True
-    cross_category_iou: float | None = 0.5
-    seed: int = 0
-    threads: int | None = None
-
-    def __post_init__(self) -> None:
-        check_range("fg_threshold", self.fg_threshold, 0.0, 1.0)
-        check_range("similarity_threshold", self.similarity_threshold, -1.0, 1.0)
-        check_range("instance_similarity_threshold", self.instance_similarity_threshold, -1.0, 1.0)
-        check_range("pnp_threshold_cells", self.pnp_threshold_cells, 0.0, None, low_open=True)
-        check_range("refine_threshold_cells", self.refine_threshold_cells, 0.0, None, low_open=True)
-        check_range("min_points", self.min_points, 6, C_INT_MAX, integer=True)
-        check_range("max_instances", self.max_instances, 1, C_INT_MAX, integer=True)
-        check_range("max_iters", self.max_iters, 1, C_INT_MAX, integer=True)
-        check_range("confidence", self.confidence, 0.0, 1.0, low_open=True, high_open=True)
-        check_range("seed", self.seed, 0, 2**31 - 1, integer=True)
-        if not isinstance(self.refine, (bool, np.bool_)):
-            raise InputError(f"refine must be True or False, got {self.refine!r}")
-        if self.cross_category_iou is not None:
-            check_range("cross_category_iou", self.cross_category_iou, 0.0, 1.0, low_open=True)
-        if self.threads is not None:
-            check_range("threads", self.threads, 1, MAX_THREADS, integer=True)
-        if self.solver not in ("usac", "colmap"):
-            raise InputError(f"solver must be 'usac' or 'colmap', got {self.solver!r}")
-        if self.categories is not None:
-            if isinstance(self.categories, str) or not all(isinstance(c, str) for c in self.categories):
-                raise InputError(f"categories must be a sequence of names, got {self.categories!r}")
-            object.__setattr__(self, "categories", tuple(self.categories))
-
-    @classmethod
-    def field_names(cls) -> tuple[str, ...]:
-        """Names of the options (valid keyword overrides of :meth:`Detector.load`)."""
-        return tuple(f.name for f in dataclasses.fields(cls))
 
 
 def as_camera(camera: Any, width: int, height: int, name: str = "camera") -> Camera:
@@ -185,7 +96,7 @@ def resolve_camera(camera: Any, width: int, height: int, path: str | os.PathLike
         height: the image height in pixels.
         path: the image file, for its EXIF data.
     """
-    from . import imageio
+    from .. import imageio
 
     if camera is not None:
         return as_camera(camera, width, height)
@@ -200,7 +111,11 @@ class Detector:
     """Category-level detector and 9D pose estimator.
 
     Build it with :meth:`load` (a model file or ``"default"``) or from parts. Calling it
-    is thread-safe on separate images: inference mutates no state.
+    is thread-safe on separate images, and inference leaves no state changed: not the
+    detector's (only its cache of cell grids fills), and not the process's. With
+    :attr:`DetectorOptions.threads` set, torch's process-wide intra-op thread count is that
+    number only while the backend runs, and the caller's count is back after the call
+    (:class:`~lightproto._scoped.SharedSetting`: concurrent calls share one change).
 
     Example:
         >>> det = Detector.load("default")                      # doctest: +SKIP
@@ -217,7 +132,7 @@ class Detector:
     ) -> None:
         import torch
 
-        from .prototypes import PrototypeBank
+        from ..prototypes import PrototypeBank
 
         if not isinstance(bank, PrototypeBank):
             raise InputError(f"bank must be a PrototypeBank, got {describe(bank)}")
@@ -257,49 +172,37 @@ class Detector:
             solver: "usac" or "colmap" (default: the model's, normally "usac").
             scale_estimator: optional callable giving the metric scale of a detection;
                 the category's mean scale is used otherwise.
-            **overrides: any :class:`DetectorOptions` field, e.g. ``similarity_threshold=0.8``,
-                ``categories=("mug",)``, ``threads=2``.
+            **overrides: any :class:`DetectorOptions` keyword (:meth:`DetectorOptions.field_names`),
+                nested or flat, e.g. ``similarity_threshold=0.8``, ``min_points=16``,
+                ``categories=("mug",)``, ``threads=2``, ``extract=ExtractOptions(max_proposals=12)``.
 
         Raises:
             ModelError: if the file is missing or not a lightproto model.
             InputError: on an unknown or out-of-range override.
         """
-        from .features import build_backend
-        from .modelfile import load_model_file
-        from .prototypes import PrototypeBank
-
-        path = DEFAULT_MODEL if str(model) == "default" else Path(model)
-        mf = load_model_file(path)
-        _check_input_size(mf.backend_config.get("input_size"), path)
-        try:
-            backend = build_backend(mf.backend_name, mf.backend_config)
-            _check_input_size(backend.input_size, path)
-            backend.load_state_dict(mf.state_dict, strict=True)  # strict: a missing or extra key raises
-        except (InputError, TypeError, ValueError, KeyError) as exc:
-            raise ModelError(f"{str(path)!r}: cannot rebuild backend {mf.backend_name!r}: {exc}") from None
-        except RuntimeError as exc:
-            raise ModelError(f"{str(path)!r}: weights do not fit backend {mf.backend_name!r}: {exc}") from None
-        try:
-            bank = PrototypeBank.from_state(mf.prototypes)
-        except (InputError, ModelError, KeyError, ValueError, TypeError, AttributeError, IndexError) as exc:
-            raise ModelError(f"{str(path)!r}: bad prototype bank: {exc}") from None
+        parts = load_model(model)
         known = set(DetectorOptions.field_names())
         bad = sorted(set(overrides) - known)
         if bad:
             raise InputError(f"overrides must be DetectorOptions fields {sorted(known)}, got unknown {bad}")
-        defaults = _model_defaults(mf.inference, path)
-        unknown = [c for c in defaults.get("categories") or () if c not in bank.categories]
+        unknown = [c for c in parts.options.categories or () if c not in parts.bank.categories]
         if unknown and "categories" not in overrides:
-            raise ModelError(f"{str(path)!r}: inference categories {unknown} are not among {list(bank.categories)}")
-        opts = {**defaults, **overrides}
+            raise ModelError(
+                f"{str(parts.path)!r}: inference categories {unknown} are not among {list(parts.bank.categories)}"
+            )
+        opts = dict(overrides)
         if solver is not None:
             opts["solver"] = solver
         if isinstance(opts.get("categories"), list):
             opts["categories"] = tuple(opts["categories"])
-        return cls(backend, bank, DetectorOptions(**opts), scale_estimator, meta={"path": str(path), **mf.meta})
+        options = dataclasses.replace(parts.options, **opts)  # the caller's keywords on top of the file's
+        return cls(parts.backend, parts.bank, options, scale_estimator, meta={"path": str(parts.path), **parts.meta})
 
     def with_options(self, **changes: Any) -> Detector:
         """A detector sharing this one's backend and prototypes, with some options changed.
+
+        Args:
+            **changes: :class:`DetectorOptions` keywords, nested or flat (as for :meth:`load`).
 
         Example:
             >>> det.with_options(max_instances=1, similarity_threshold=0.8)  # doctest: +SKIP
@@ -384,7 +287,7 @@ class Detector:
         return rgb, cam, factor, matches, cell
 
     def _read(self, image: Any, camera: Any) -> tuple[np.ndarray, Camera]:
-        from . import imageio
+        from .. import imageio
 
         if isinstance(image, (str, os.PathLike)):
             rgb = imageio.read_image(image)
@@ -400,7 +303,7 @@ class Detector:
         backend's input size) and the photo's camera (given, or from its EXIF, both for the
         full size) mapped exactly to it.
         """
-        from . import imageio
+        from .. import imageio
 
         if not isinstance(image, (str, os.PathLike)):
             rgb, cam = self._read(image, camera)
@@ -410,6 +313,29 @@ class Detector:
         h, w = rgb.shape[:2]
         cam = resolve_camera(camera, w * factor, h * factor, path=image)
         return rgb, (cam if factor == 1 else cam.resized(w, h)), factor
+
+    def cell_size(self, image_size: tuple[int, int]) -> float:
+        """Side of one feature cell in the pixels of an ``(H, W)`` image (the backend sees it resized).
+
+        Thresholds in cells (:attr:`DetectorOptions.pnp_threshold_cells`, ...) are this many pixels each.
+        """
+        H, W = self.backend.input_size
+        h, w = image_size
+        return float(self.backend.stride) * float(np.sqrt((w / W) * (h / H)))
+
+    def cell_pixels(self, image_size: tuple[int, int], grid_shape: tuple[int, int]) -> F64:
+        """Centres of the backend's feature cells in the pixels of an ``(H, W)`` image.
+
+        Args:
+            image_size: ``(H, W)`` of the caller's image.
+            grid_shape: ``(hc, wc)`` cells of the feature maps (``fm.mean.shape[-2:]``).
+
+        Returns:
+            (hc, wc, 2) float64 ``(u, v)`` pixel centres, read-only (cached, shared by calls).
+        """
+        H, W = self.backend.input_size
+        h, w = image_size
+        return self._cell_pixels(int(grid_shape[0]), int(grid_shape[1]), int(self.backend.stride), w / W, h / H)
 
     def _cell_pixels(self, h: int, w: int, stride: int, su: float, sv: float) -> F64:
         """Cell centres in caller pixels, from an LRU cache of :data:`CELL_CACHE_SIZE` grids."""
@@ -439,9 +365,7 @@ class Detector:
         if (h, w) != (H, W):
             interp = cv2.INTER_AREA if (H < h and W < w) else cv2.INTER_LINEAR
             rgb = cv2.resize(rgb, (W, H), interpolation=interp)
-        if self.options.threads is not None:
-            torch.set_num_threads(int(self.options.threads))
-        with torch.inference_mode():
+        with _torch_threads(self.options.threads), torch.inference_mode():
             return self.backend(torch.from_numpy(np.ascontiguousarray(rgb))[None])
 
     def match(
@@ -474,7 +398,7 @@ class Detector:
         hc, wc = fm.mean.shape[-2:]
         pixels = self._cell_pixels(int(hc), int(wc), int(fm.stride), su, sv)
         o = self.options
-        mopts = MatchOptions(o.fg_threshold, o.similarity_threshold, o.instance_similarity_threshold)
+        mopts = o.match
         wanted = None if o.categories is None else [self.bank.index(c) for c in o.categories]
         matches = match_features(
             fm.mean[0],
@@ -508,14 +432,13 @@ class Detector:
             image: the RGB image, passed to a scale estimator.
             timings: optional dict receiving ``pose6d`` and ``refine9d`` seconds.
         """
-        from .solvers import ExtractOptions, RefineOptions, extract_instances, get_solver
+        from ..solvers import extract_instances
 
         o = self.options
         K = camera.K
-        thr = o.pnp_threshold_cells * cell_size
-        solver = get_solver(o.solver, threshold=thr, confidence=o.confidence, max_iters=o.max_iters, seed=o.seed)
-        xopts = ExtractOptions(seed=o.seed)
-        ropts = RefineOptions(threshold=o.refine_threshold_cells * cell_size, seed=o.seed)
+        solver = o.build_solver(cell_size)
+        xopts = o.extract_options()
+        ropts = o.refine_options(cell_size)
         extracted = []
         t0 = time.perf_counter()
         for m in matches:
@@ -523,7 +446,7 @@ class Detector:
                 hyps = extract_instances(m.points2d, m.points3d, K, solver, o.min_points, o.max_instances, xopts)
                 extracted.append((m, hyps))
         t1 = time.perf_counter()
-        if o.refine:  # every instance of every category in one vectorised refinement
+        if ropts is not None:  # every instance of every category in one vectorised refinement
             poses = _refined_poses(extracted, K, ropts)
         else:
             poses = [[(h.rotation, h.translation, np.ones(3), False) for h in hyps] for _, hyps in extracted]
@@ -534,7 +457,7 @@ class Detector:
         dets.sort(key=lambda x: -x.score)
         if o.cross_category_iou is not None and len(dets) > 1:
             boxes = np.stack([_image_box(x, K, camera) for x in dets])
-            kept = suppress_across_categories(boxes, [x.category_id for x in dets], o.cross_category_iou)
+            kept = suppress_overlapping_boxes_2d(boxes, [x.category_id for x in dets], o.cross_category_iou)
             dets = [dets[i] for i in kept]
         if timings is not None:
             timings.update(spent)
@@ -550,8 +473,6 @@ class Detector:
         image: np.ndarray | None,
     ) -> list[Detection]:
         """Detections of one category from its 6D hypotheses and their 9D poses: scores, duplicate removal."""
-        from .solvers import suppress_duplicates
-
         K = camera.K
         name = self.bank.categories[m.category_id]
         extent = np.asarray(self.bank.extents[m.category_id], dtype=np.float64)
@@ -561,7 +482,7 @@ class Detector:
             size = d * extent
             k = float(np.linalg.norm(size))
             inl_pix = m.points2d[hyp.inliers]
-            score = _score(inl_pix, m.scores[hyp.inliers], R, t / k, size / k, K, camera, cell_size)
+            score = detection_score(inl_pix, m.scores[hyp.inliers], R, t / k, size / k, K, camera, cell_size)
             det = Detection(
                 category=name,
                 category_id=int(m.category_id),
@@ -581,44 +502,8 @@ class Detector:
             dets.append(det)
             centres.append(t)
         # Two 6D models of one instance can converge to the same 9D pose: keep the better one.
-        keep = suppress_duplicates(centres, [x.num_inliers for x in dets]) if dets else []
+        keep = suppress_duplicate_translations(centres, [x.num_inliers for x in dets]) if dets else []
         return [dets[i] for i in keep]
-
-
-def _check_input_size(size: Any, path: Path) -> None:
-    """Refuse a model file whose backend input is not (H, W) with sides in [1, MAX_INPUT_SIDE]."""
-    if size is None:
-        return
-    try:
-        h, w = (int(v) for v in size)  # type: ignore[union-attr]
-        ok = 1 <= h <= MAX_INPUT_SIDE and 1 <= w <= MAX_INPUT_SIDE and all(float(v) == int(v) for v in size)
-    except (TypeError, ValueError, OverflowError):
-        ok = False
-    if not ok:
-        raise ModelError(
-            f"{str(path)!r}: backend input_size must be (H, W) with sides in [1, {MAX_INPUT_SIDE}], got {size!r}"
-        )
-
-
-def _model_defaults(inference: dict[str, Any], path: Path) -> dict[str, Any]:
-    """The model file's inference defaults that are DetectorOptions fields, checked on their own.
-
-    ``threads`` is dropped: the torch thread count is process-wide and belongs to the host
-    application, never to a file. Bad defaults are the file's fault (ModelError), not the
-    caller's.
-    """
-    known = set(DetectorOptions.field_names()) - {"threads"}
-    if "threads" in inference:
-        note = "%s: ignoring the model file's threads=%r (only the caller sets torch threads)"
-        log.info(note, path, inference["threads"])
-    defaults = {k: v for k, v in inference.items() if k in known}
-    if isinstance(defaults.get("categories"), list):
-        defaults["categories"] = tuple(defaults["categories"])
-    try:
-        DetectorOptions(**defaults)
-    except (InputError, TypeError) as exc:
-        raise ModelError(f"{str(path)!r}: bad inference defaults: {exc}") from None
-    return defaults
 
 
 def _to_full_pixels(dets: list[Detection], factor: int) -> list[Detection]:
@@ -643,7 +528,7 @@ def _refined_poses(
     side, each instance masked to its own category), so the cost of the refinement hardly
     grows with the number of instances; one with fewer usable points keeps its 6D pose.
     """
-    from .solvers import refine_9d_many
+    from ..solvers import refine_9d_many
 
     out = [[(h.rotation, h.translation, np.ones(3), False) for h in hyps] for _, hyps in extracted]
     sizes = [len(m) for m, _ in extracted]
@@ -692,103 +577,6 @@ def _image_box(det: Detection, K: F64, camera: Camera) -> F64:
     return np.concatenate([lo, hi])
 
 
-def _as_boxes(boxes: Any, name: str) -> F64:
-    b = np.asarray(boxes, dtype=np.float64)
-    if b.ndim != 2 or b.shape[1] != 4:
-        raise InputError(f"{name} must be (N, 4) boxes [x0, y0, x1, y1], got shape {b.shape}")
-    if not np.isfinite(b).all() or (b[:, 2:] < b[:, :2]).any():
-        raise InputError(f"{name} must be finite with x0 <= x1 and y0 <= y1")
-    return b
-
-
-def box_iou(a: F64, b: F64) -> F64:
-    """Pairwise IoU of axis-aligned boxes.
-
-    Args:
-        a: (N, 4) float64 ``[x0, y0, x1, y1]`` with ``x0 <= x1``, ``y0 <= y1``.
-        b: (M, 4) float64, the same.
-
-    Returns:
-        (N, M) float64 intersection over union in [0, 1]; 0 where both areas are 0.
-
-    Raises:
-        InputError: for another shape, non-finite values or inverted boxes.
-
-    Example:
-        >>> box_iou(np.array([[0., 0., 2., 2.]]), np.array([[1., 0., 3., 2.], [5., 5., 6., 6.]]))
-        array([[0.33333333, 0.        ]])
-    """
-    a = _as_boxes(a, "a")
-    b = _as_boxes(b, "b")
-    lo = np.maximum(a[:, None, :2], b[None, :, :2])
-    hi = np.minimum(a[:, None, 2:], b[None, :, 2:])
-    inter = np.prod(np.clip(hi - lo, 0.0, None), axis=-1)
-    area_a = np.prod(a[:, 2:] - a[:, :2], axis=-1)
-    area_b = np.prod(b[:, 2:] - b[:, :2], axis=-1)
-    union = area_a[:, None] + area_b[None, :] - inter
-    return np.divide(inter, union, out=np.zeros_like(inter), where=union > 0)
-
-
-def suppress_across_categories(boxes: F64, category_ids: Sequence[int], max_iou: float) -> list[int]:
-    """Greedy suppression of detections that overlap a better one of another category.
-
-    Within a category the extraction and :func:`~lightproto.solvers.suppress_duplicates`
-    already keep one pose per instance; an object whose pixels matched two categories
-    gives one detection in each. This keeps, in the given order (best first), each box
-    whose IoU with every kept box of a different category is below ``max_iou``.
-
-    Being 2D, it also drops a real object of another category hidden behind a
-    better-scoring one of similar image size; a depth test cannot tell those cases apart
-    without metric scales (two categories' mean scales put one object at two depths).
-
-    Args:
-        boxes: (N, 4) float64 image boxes ``[u0, v0, u1, v1]``, best detection first.
-        category_ids: (N,) their categories.
-        max_iou: IoU in (0, 1] from which the worse detection is dropped.
-
-    Returns:
-        Indices of the kept detections, in the given order.
-
-    Raises:
-        InputError: for boxes that are not (N, 4), or N category ids that do not match.
-
-    Example:
-        >>> b = np.array([[0., 0., 10., 10.], [1., 1., 10., 10.], [1., 1., 10., 10.], [20., 0., 30., 9.]])
-        >>> suppress_across_categories(b, [0, 0, 1, 2], 0.5)
-        [0, 1, 3]
-    """
-    boxes = _as_boxes(boxes, "boxes")
-    cats = np.asarray(category_ids).reshape(-1)
-    if len(cats) != len(boxes):
-        raise InputError(f"category_ids must have {len(boxes)} entries like boxes, got {len(cats)}")
-    check_range("max_iou", max_iou, 0.0, 1.0, low_open=True)
-    iou = box_iou(boxes, boxes)
-    kept: list[int] = []
-    for i in range(len(boxes)):
-        if all(cats[j] == cats[i] or iou[i, j] < max_iou for j in kept):
-            kept.append(i)
-    return kept
-
-
-def _score(
-    inlier_pixels: F64, inlier_scores: F64, R: F64, t: F64, size: F64, K: F64, camera: Camera, cell_size: float
-) -> float:
-    """Detection score, see the module docstring."""
-    if len(inlier_pixels) == 0:
-        return 0.0
-    corners = project_points(box_corners(size), R, t, K)
-    if not np.isfinite(corners).all():
-        return 0.0
-    hull = cv2.convexHull(corners.astype(np.float32))
-    w, h = float(camera.width or 0), float(camera.height or 0)
-    frame = np.array([[-0.5, -0.5], [w - 0.5, -0.5], [w - 0.5, h - 0.5], [-0.5, h - 0.5]], np.float32)
-    area, _ = cv2.intersectConvexConvex(hull.reshape(-1, 2), frame)
-    cells = max(float(area) / (cell_size * cell_size), 1.0)
-    coverage = min(1.0, len(inlier_pixels) / cells)
-    similarity = float(np.clip(np.mean(inlier_scores), 0.0, 1.0))
-    return float(coverage * similarity)
-
-
 def _is_k_like(x: Any) -> bool:
     try:
         return np.asarray(x, dtype=float).shape == (3, 3)
@@ -835,14 +623,47 @@ def default_detector() -> Detector:
     return Detector.load("default")
 
 
-def detect(image: Any, camera: Any = None) -> list[Detection]:
+def detect(image: Any, camera: Any = None, **overrides: Any) -> list[Detection]:
     """Detect objects with the default model and solver (see :class:`Detector`).
 
     Args:
         image: a path or an (H, W, 3) uint8 RGB array.
         camera: a :class:`Camera` or (3, 3) K; None guesses (with a warning).
+        **overrides: :class:`DetectorOptions` keywords for this call, e.g. ``min_points=16``
+            (:meth:`Detector.with_options`: the cached model is shared, not reloaded).
 
     Returns:
         Detections, best score first.
     """
-    return default_detector()(image, camera)
+    det = default_detector()
+    return (det.with_options(**overrides) if overrides else det)(image, camera)
+
+
+def _set_torch_threads() -> Callable[[], object]:
+    """Set torch's intra-op threads to this thread's wanted count; returns the restore of the found count."""
+    import torch
+
+    found = torch.get_num_threads()
+    torch.set_num_threads(_wanted_threads.count)
+    return lambda: torch.set_num_threads(found)
+
+
+_wanted_threads = threading.local()
+_TORCH_THREADS = SharedSetting(_set_torch_threads)
+
+
+@contextlib.contextmanager
+def _torch_threads(count: int | None) -> Iterator[None]:
+    """Run the block with ``count`` torch intra-op threads (None: unchanged), restoring the caller's after.
+
+    ``torch.set_num_threads`` is process-wide, so the change is shared by concurrent calls
+    (:class:`~lightproto._scoped.SharedSetting`): the first call to enter sets its count
+    and restores the caller's when it leaves; calls that enter meanwhile run with the count
+    in force.
+    """
+    if count is None:
+        yield
+        return
+    _wanted_threads.count = int(count)
+    with _TORCH_THREADS:
+        yield
