@@ -155,9 +155,9 @@ def test_threads_on_one_detector_agree_with_sequential_calls():
 
 
 def test_camera_guess_warns_once_per_process(tiny_model, monkeypatch):
-    import lightproto.detector as detector_module
+    import lightproto.detector.core as detector_core
 
-    monkeypatch.setattr(detector_module, "_warned_guess", threading.Event())  # as in a fresh process
+    monkeypatch.setattr(detector_core, "_warned_guess", threading.Event())  # as in a fresh process
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         cam = resolve_camera(None, 640, 480)

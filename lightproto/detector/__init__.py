@@ -18,8 +18,8 @@ Example:
 
 from __future__ import annotations
 
-from ..solvers.suppress import box_iou_2d as box_iou
-from ..solvers.suppress import suppress_overlapping_boxes_2d as suppress_across_categories
+from typing import Any
+
 from .core import (
     CELL_CACHE_SIZE,
     Detector,
@@ -38,3 +38,15 @@ __all__ = [
     "ScaleEstimator", "box_iou", "suppress_across_categories", "MAX_THREADS", "CELL_CACHE_SIZE", "MAX_INPUT_SIDE",
     "FLAT_OPTIONS", "SET_BY_DETECTOR", "_image_box",
 ]  # fmt: skip
+
+#: Old names of functions that moved to :mod:`lightproto.solvers.suppress`, resolved on first
+#: use: the solvers import scipy, which ``import lightproto`` does not load.
+_MOVED_TO_SUPPRESS = {"box_iou": "box_iou_2d", "suppress_across_categories": "suppress_overlapping_boxes_2d"}
+
+
+def __getattr__(name: str) -> Any:
+    if name in _MOVED_TO_SUPPRESS:
+        from ..solvers import suppress
+
+        return getattr(suppress, _MOVED_TO_SUPPRESS[name])
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

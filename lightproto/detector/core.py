@@ -44,7 +44,6 @@ from .._scoped import SharedSetting
 from ..errors import InputError, ModelError, as_image, as_K, check_range, describe
 from ..geometry import apply_intrinsics, box_corners, cell_centers, transform_points
 from ..matching import CategoryMatches, match_features
-from ..solvers.suppress import suppress_duplicate_translations, suppress_overlapping_boxes_2d
 from ..types import F64, Camera, Detection, PoseHypothesis
 from .model import load_model
 from .options import DetectorOptions
@@ -272,7 +271,7 @@ class Detector:
             InputError: if ``cameras`` gives another number of cameras than there are
                 images (before any detection when both have a length).
         """
-        from ._pipeline import prefetch as pipeline
+        from .._pipeline import prefetch as pipeline
 
         check_range("prefetch", prefetch, 0, None, integer=True)
         pairs = _pair_cameras(images, cameras)
@@ -432,7 +431,7 @@ class Detector:
             image: the RGB image, passed to a scale estimator.
             timings: optional dict receiving ``pose6d`` and ``refine9d`` seconds.
         """
-        from ..solvers import extract_instances
+        from ..solvers import extract_instances, suppress_overlapping_boxes_2d
 
         o = self.options
         K = camera.K
@@ -473,6 +472,8 @@ class Detector:
         image: np.ndarray | None,
     ) -> list[Detection]:
         """Detections of one category from its 6D hypotheses and their 9D poses: scores, duplicate removal."""
+        from ..solvers import suppress_duplicate_translations
+
         K = camera.K
         name = self.bank.categories[m.category_id]
         extent = np.asarray(self.bank.extents[m.category_id], dtype=np.float64)

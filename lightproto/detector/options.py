@@ -28,13 +28,15 @@ import dataclasses
 import os
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 
 from ..errors import C_INT_MAX, InputError, check_range, describe
 from ..matching import MatchOptions
-from ..solvers import SOLVERS, ColmapOptions, ExtractOptions, PoseSolver, RefineOptions, UsacOptions
+
+if TYPE_CHECKING:
+    from ..solvers import ColmapOptions, ExtractOptions, PoseSolver, RefineOptions, UsacOptions
 
 __all__ = ["DetectorOptions", "FLAT_OPTIONS", "SET_BY_DETECTOR", "MAX_THREADS"]
 
@@ -77,7 +79,21 @@ SET_BY_DETECTOR: dict[tuple[str, str], FromDetector] = {
     ("refine", "seed"): FromDetector("seed"),
 }
 
-_PNP_CLASSES: tuple[type, ...] = tuple(cls.options_class for cls in SOLVERS.values())
+
+
+class _StageDefault:
+    """Field default of a nested solver stage: that stage's default options.
+
+    The solvers import scipy, which ``import lightproto`` must not load (tests/test_imports.py),
+    so their option classes are imported when a :class:`DetectorOptions` is first built, and
+    this marker stands for their defaults until then.
+    """
+
+    def __repr__(self) -> str:
+        return "<the stage's default options>"
+
+
+_STAGE_DEFAULT: Any = _StageDefault()
 
 
 @dataclass(frozen=True, init=False)
@@ -88,6 +104,8 @@ class DetectorOptions:
     (applied on top of the nested options), e.g.
     ``DetectorOptions(extract=ExtractOptions(max_proposals=12), similarity_threshold=0.8)``.
     A nested stage may also be given as a mapping of its fields (as model files store it).
+    The flat keywords also read back as attributes: ``o.similarity_threshold`` is
+    ``o.match.similarity_threshold``.
 
     Attributes:
         match: dense-matching options (t1 ``fg_threshold``, t2 ``similarity_threshold``, ...).
@@ -129,9 +147,9 @@ class DetectorOptions:
     """
 
     match: MatchOptions = MatchOptions()
-    pnp: UsacOptions | ColmapOptions = UsacOptions()
-    extract: ExtractOptions = ExtractOptions()
-    refine: RefineOptions | None = RefineOptions()
+    pnp: UsacOptions | ColmapOptions = _STAGE_DEFAULT  # UsacOptions()
+    extract: ExtractOptions = _STAGE_DEFAULT  # ExtractOptions()
+    refine: RefineOptions | None = _STAGE_DEFAULT  # RefineOptions()
     pnp_threshold_cells: float = 2.0
     refine_threshold_cells: float = 2.0
     min_points: int = 32
@@ -142,6 +160,8 @@ class DetectorOptions:
     threads: int | None = None
 
     def __init__(self, **options: Any) -> None:
+        from ..solvers import ExtractOptions
+
         values = {f.name: f.default for f in dataclasses.fields(self)}
         unknown = sorted(set(options) - set(self.field_names()))
         if unknown:
@@ -193,9 +213,18 @@ class DetectorOptions:
         """
         return (*(f.name for f in dataclasses.fields(cls)), "solver", *FLAT_OPTIONS)
 
+    def __getattr__(self, name: str) -> Any:
+        """The flat keywords of :data:`FLAT_OPTIONS` read back as attributes (``o.similarity_threshold``)."""
+        if name in FLAT_OPTIONS:
+            stage, field = FLAT_OPTIONS[name]
+            return getattr(getattr(self, stage), field)
+        raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+
     @property
     def solver(self) -> str:
         """Name of the PnP solver that ``pnp`` configures: "usac" or "colmap"."""
+        from ..solvers import SOLVERS
+
         return next(name for name, cls in SOLVERS.items() if isinstance(self.pnp, cls.options_class))
 
     # ------------------------------------------------------------------ the stages for one image
@@ -225,6 +254,8 @@ class DetectorOptions:
 
     def build_solver(self, cell_size: float) -> PoseSolver:
         """The PnP solver for an image whose feature cells are ``cell_size`` pixels."""
+        from ..solvers import SOLVERS
+
         return SOLVERS[self.solver](self.solver_options(cell_size))
 
     def extract_options(self) -> ExtractOptions:
@@ -244,7 +275,9 @@ def _check_keys(name: str, value: Mapping[Any, Any], cls: type) -> None:
 
 
 def _as_stage(name: str, value: Any, cls: type) -> Any:
-    """A stage's options from an instance of ``cls`` or a mapping of its fields."""
+    """A stage's options from an instance of ``cls`` or a mapping of its fields (the marker: defaults)."""
+    if value is _STAGE_DEFAULT:
+        return cls()
     if isinstance(value, cls):
         return value
     if isinstance(value, Mapping):
@@ -255,19 +288,25 @@ def _as_stage(name: str, value: Any, cls: type) -> Any:
 
 def _as_refine(value: Any) -> RefineOptions | None:
     """``refine`` from RefineOptions, None, a mapping, or the flat True / False of earlier versions."""
+    from ..solvers import RefineOptions
+
     if value is None or value is False or value is np.False_:
         return None
     if value is True or value is np.True_:
         return RefineOptions()
-    if isinstance(value, (RefineOptions, Mapping)):
+    if isinstance(value, (RefineOptions, Mapping)) or value is _STAGE_DEFAULT:
         return _as_stage("refine", value, RefineOptions)
-    raise InputError(f"refine must be a RefineOptions, None, True or False, got {describe(value)}")
+    raise InputError(f"refine must be True or False, None or a RefineOptions, got {describe(value)}")
 
 
 def _as_pnp(value: Any, solver: Any) -> UsacOptions | ColmapOptions:
     """``pnp`` from solver options or a mapping of their fields, switched to ``solver``'s class if given."""
+    from ..solvers import SOLVERS
+
     if solver is not None and (not isinstance(solver, str) or solver not in SOLVERS):
         raise InputError(f"solver must be one of {', '.join(repr(n) for n in SOLVERS)}, got {solver!r}")
+    if value is _STAGE_DEFAULT:
+        value = SOLVERS[solver or "usac"].options_class()
     if isinstance(value, Mapping):
         if solver is None:  # the first class (in SOLVERS: "usac" first) that has every field the mapping names
             names = {n: {f.name for f in dataclasses.fields(c.options_class)} for n, c in SOLVERS.items()}
@@ -275,8 +314,9 @@ def _as_pnp(value: Any, solver: Any) -> UsacOptions | ColmapOptions:
         cls = SOLVERS[solver].options_class
         _check_keys("pnp", value, cls)
         return cls(**value)
-    if not isinstance(value, _PNP_CLASSES):
-        names = " or ".join(c.__name__ for c in _PNP_CLASSES)
+    classes = tuple(c.options_class for c in SOLVERS.values())
+    if not isinstance(value, classes):
+        names = " or ".join(c.__name__ for c in classes)
         raise InputError(f"pnp must be {names} or a mapping of its fields, got {describe(value)}")
     cls = value.__class__ if solver is None else SOLVERS[solver].options_class
     if isinstance(value, cls):
