@@ -269,8 +269,8 @@ def test_cross_category_suppression_keeps_one_label_per_object(tiny_model, cuboi
         DetectorOptions(cross_category_iou=0.0)
 
 
-def test_box_iou_matches_a_pixel_count():
-    from lightproto.detector import box_iou
+def test_box_iou_2d_matches_a_pixel_count():
+    from lightproto.solvers import box_iou_2d as box_iou
 
     rng = np.random.default_rng(3)
     lo = rng.integers(0, 20, (30, 2))
@@ -284,8 +284,8 @@ def test_box_iou_matches_a_pixel_count():
     np.testing.assert_allclose(box_iou(boxes, boxes), expected, atol=1e-12)
 
 
-def test_suppress_across_categories_threshold_and_validation():
-    from lightproto.detector import suppress_across_categories
+def test_suppress_overlapping_boxes_2d_threshold_and_validation():
+    from lightproto.solvers import suppress_overlapping_boxes_2d as suppress_across_categories
 
     # IoU of [0, 10] x [0, 10] with [x, 10+x] x [0, 10]: (10 - x) / (10 + x); 0.5 at x = 10/3.
     for x, kept in ((3.2, [0]), (3.5, [0, 1])):
@@ -309,3 +309,17 @@ def test_model_file_keeps_a_none_that_differs_from_the_default(tmp_path):
     det = Detector.load(tmp_path / "m.pt")
     assert det.options.cross_category_iou is None and det.options.max_instances == 3
     assert det.options.categories is None and det.options.threads is None
+
+
+def test_cell_pixels_and_cell_size_in_the_callers_image(tiny_model):
+    from lightproto.geometry import cell_centers
+
+    det = Detector.load(tiny_model)  # 128 x 160 input, stride 4
+    H, W = det.backend.input_size
+    np.testing.assert_array_equal(det.cell_pixels((H, W), (H // 4, W // 4)), cell_centers(H // 4, W // 4, 4))
+    assert det.cell_size((H, W)) == 4.0 and det.cell_size((2 * H, 2 * W)) == 8.0
+    big = det.cell_pixels((2 * H, 2 * W), (H // 4, W // 4))
+    np.testing.assert_allclose(big, (cell_centers(H // 4, W // 4, 4) + 0.5) * 2 - 0.5, atol=0)
+    assert not big.flags.writeable
+    _, fm, cell = det.match(np.zeros((2 * H, 2 * W, 3), np.uint8))
+    assert cell == det.cell_size((2 * H, 2 * W)) and det.cell_pixels((2 * H, 2 * W), fm.mean.shape[-2:]) is big

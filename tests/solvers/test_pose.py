@@ -332,3 +332,33 @@ def test_one_blas_thread_limits_nests_and_restores():
     with pytest.raises(ValueError), one_blas_thread():
         raise ValueError("outer failure")
     assert _blas_threads() == before
+
+
+def test_with_seed_is_part_of_the_protocol_and_used_per_proposal():
+    from lightproto.solvers import UsacSolver, extract_instances, extract_instances_with_stats
+
+    class NoReseed:  # the protocol before with_seed joined it
+        threshold = 8.0
+
+        def estimate(self, points2d, points3d, K):
+            return None
+
+        def residuals(self, points2d, points3d, K, hyp):
+            return np.zeros(len(points2d))
+
+    assert not isinstance(NoReseed(), PoseSolver)
+    with pytest.raises(InputError, match="with_seed"):
+        extract_instances(np.zeros((40, 2)), np.zeros((40, 3)), K, solver=NoReseed())
+    seeds: list = []
+
+    class Recording(UsacSolver):
+        def with_seed(self, seed):
+            seeds.append(seed)
+            return super().with_seed(seed)
+
+    base = Recording(UsacOptions(seed=3))
+    assert base.with_seed(9).options.seed == 9 and base.options.seed == 3
+    seeds.clear()
+    scene = make_scene(1, SceneOptions(num_instances=(2, 2), shape_deviation=0.0))
+    out = extract_instances_with_stats(scene.points2d, scene.points3d, scene.K, solver=base)
+    assert len(seeds) == out.stats.proposals + out.stats.local_refits and len(set(seeds)) == len(seeds)
