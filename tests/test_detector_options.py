@@ -222,3 +222,27 @@ def test_detect_leaves_torch_threads_as_it_found_them(model_path):
         hook.remove()
     assert seen == [wanted] * 3  # in force while the backend runs, also in the prefetch thread
     assert torch.get_num_threads() == before
+
+
+def test_options_pickle_and_hash():
+    import pickle
+
+    o = DetectorOptions(solver="colmap", min_points=16, refine=False, categories=("mug", "can"))
+    again = pickle.loads(pickle.dumps(o))
+    assert again == o and hash(again) == hash(o) and again.similarity_threshold == o.match.similarity_threshold
+    with pytest.raises(AttributeError, match="no attribute 'nope'"):
+        _ = o.nope
+
+
+def test_detect_takes_option_keywords(model_path, monkeypatch):
+    import lightproto.detector.core as core
+
+    det = Detector.load(model_path)
+    used: list = []
+    monkeypatch.setattr(core, "default_detector", lambda: det)
+    monkeypatch.setattr(Detector, "run", lambda self, image, camera=None, timings=None: used.append(self) or [])
+    cam = Camera.from_fov(128, 96, 60.0)
+    assert core.detect(np.zeros((96, 128, 3), np.uint8), cam, min_points=16) == []
+    assert used[-1].options.solver_options(4.0).min_inliers == 16 and used[-1].backend is det.backend
+    core.detect(np.zeros((96, 128, 3), np.uint8), cam)
+    assert used[-1] is det
