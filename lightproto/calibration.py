@@ -31,7 +31,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -95,13 +95,14 @@ class ScoreCalibration:
     category_offsets: tuple[float, ...]
     intercept: float
     min_score: float = 0.5
-    meta: Mapping[str, Any] | None = None
+    meta: Mapping[str, Any] | None = field(default=None, compare=False)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "categories", tuple(str(c) for c in self.categories))
         object.__setattr__(self, "weights", tuple(float(w) for w in self.weights))
         object.__setattr__(self, "category_offsets", tuple(float(o) for o in self.category_offsets))
         object.__setattr__(self, "intercept", float(self.intercept))
+        object.__setattr__(self, "meta", dict(self.meta or {}))
         if len(self.weights) != 2:
             raise InputError(f"weights must have 2 entries (logit score, log inliers), got {len(self.weights)}")
         if len(self.category_offsets) != len(self.categories):
@@ -308,8 +309,10 @@ def reliability_table(probabilities: Any, right: Any, bins: int = 10) -> list[di
 
 
 def expected_calibration_error(probabilities: Any, right: Any, bins: int = 10) -> float:
-    """ECE: the count-weighted mean gap between prediction and outcome over the bins of
-    :func:`reliability_table` (0 for a perfectly calibrated score)."""
+    """Expected calibration error: the count-weighted mean |observed - predicted| over bins.
+
+    The bins are those of :func:`reliability_table`; 0 for a perfectly calibrated score.
+    """
     rows = reliability_table(probabilities, right, bins)
     n = sum(r["count"] for r in rows)
     return float(sum(r["count"] * abs(r["observed"] - r["mean_probability"]) for r in rows) / max(n, 1.0))

@@ -25,6 +25,7 @@ is solved with ``max_instances=1``.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 from collections.abc import Callable, Iterable, Sequence
 from typing import Any, Protocol
@@ -43,6 +44,8 @@ __all__ = [
     "evaluate_detector",
     "restrict_matches",
     "calibrate_similarity",
+    "ScoreEvidence",
+    "collect_score_evidence",
 ]
 
 log = logging.getLogger(__name__)
@@ -223,6 +226,8 @@ def predict_records(
     if limit is not None and n_total is not None:
         n_total = min(n_total, limit)
     records = []
+    # Average precision ranks every detection: a score threshold would cut the curve short.
+    detector = detector.with_options(min_score=0.0)
     solo = detector.with_options(max_instances=1) if roi is not None else None
     bar = tqdm(total=n_total, disable=not progress, desc="evaluate", unit="img")
     for k, sample in enumerate(dataset):
@@ -333,3 +338,75 @@ def calibrate_similarity(
         table[t] = {k: mean[k] for k in ("NIoU25", "NIoU50", "5deg0.2d", "10deg0.5d")}
     best = max(ts, key=lambda t: (table[t][metric], table[t]["NIoU50"]))
     return best, table
+
+
+@dataclasses.dataclass(frozen=True)
+class ScoreEvidence:
+    """Raw evidence of every detection on a set of validation images (for score calibration).
+
+    Attributes:
+        raw_scores: (N,) uncalibrated scores.
+        num_inliers: (N,) inlier counts.
+        categories: N category names.
+        right: (N,) bool, category right and NIoU >= 0.25 (:func:`~lightproto.calibration.label_detections`).
+        image_ids: (N,) index of the image each detection came from (for folds).
+        object_free: (images,) bool, whether each image holds no ground-truth object.
+    """
+
+    raw_scores: np.ndarray
+    num_inliers: np.ndarray
+    categories: tuple[str, ...]
+    right: np.ndarray
+    image_ids: np.ndarray
+    object_free: np.ndarray
+
+    @property
+    def num_images(self) -> int:
+        """Images run."""
+        return len(self.object_free)
+
+    @property
+    def num_object_free(self) -> int:
+        """Images without any ground-truth object."""
+        return int(self.object_free.sum())
+
+
+def collect_score_evidence(
+    detector: Any, datasets: Sequence[Iterable[Any]], limit: int | None = None, progress: bool = True
+) -> ScoreEvidence:
+    """Run a detector with raw scores and no score threshold over validation datasets.
+
+    Args:
+        detector: a :class:`~lightproto.detector.Detector` (its calibration and ``min_score``
+            are switched off here; its other options are kept).
+        datasets: datasets of samples with ground truth; object-free images (SynthNOCS
+            ``--negatives``) make every detection on them wrong, which is what teaches the
+            calibration that a confident match on a non-object is still wrong.
+        limit: at most this many images per dataset.
+        progress: show a progress bar.
+    """
+    from tqdm import tqdm
+
+    from .calibration import label_detections
+    from .data.results import record_from_sample
+
+    raw = detector.with_options(calibrated_scores=False, min_score=0.0)
+    scores, inliers, cats, right, ids = [], [], [], [], []
+    k = 0
+    free: list[bool] = []
+    for ds in datasets:
+        n = len(ds) if limit is None else min(len(ds), limit)  # type: ignore[arg-type]
+        for i in tqdm(range(n), disable=not progress, desc="score evidence", unit="img"):
+            sample = ds[i]  # type: ignore[index]
+            dets = raw(sample.image, sample.camera)
+            rec = record_from_sample(sample, image_id=k)
+            rec.update(detections_to_record(dets, CATEGORIES))
+            right.extend(label_detections(rec, CATEGORIES).tolist())
+            scores.extend(d.score for d in dets)
+            inliers.extend(d.num_inliers for d in dets)
+            cats.extend(d.category for d in dets)
+            ids.extend([k] * len(dets))
+            free.append(len(rec["gt_class_ids"]) == 0)
+            k += 1
+    return ScoreEvidence(np.asarray(scores, float), np.asarray(inliers, np.int64), tuple(cats),
+                         np.asarray(right, bool), np.asarray(ids, np.int64), np.asarray(free, bool))

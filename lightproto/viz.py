@@ -39,6 +39,7 @@ __all__ = [
     "nocs_map_from_correspondences",
     "overlay_inliers",
     "side_by_side",
+    "draw_reliability_diagram",
 ]
 
 Color = tuple[int, int, int]
@@ -569,3 +570,54 @@ def side_by_side(
         cv2.putText(band, text, (x + pad, pad + th), _FONT, scale, (0, 0, 0), thick, cv2.LINE_AA)
         x += p.shape[1] + int(gap)
     return np.concatenate([band, out], axis=0)
+
+
+def draw_reliability_diagram(
+    rows: Sequence[dict[str, float]], size: int = 480, title: str = "reliability"
+) -> NDArray[np.uint8]:
+    """A reliability diagram: observed rate of right detections against predicted probability.
+
+    One bar per bin of :func:`lightproto.calibration.reliability_table` (its height the
+    observed rate, its width the bin, a dot at the bin's mean prediction), the diagonal of
+    perfect calibration, and the bin counts above the bars. A calibrated score puts the dots
+    on the diagonal.
+
+    Args:
+        rows: the table's rows (``low``, ``high``, ``count``, ``mean_probability``, ``observed``).
+        size: side of the square plot area in pixels.
+        title: caption above the plot (ASCII).
+
+    Returns:
+        (size + margins, size + margins, 3) uint8 RGB.
+
+    Example:
+        >>> draw_reliability_diagram([dict(low=0.0, high=0.5, count=3, mean_probability=0.2, observed=0.33)],
+        ...                          size=100).shape
+        (160, 150, 3)
+    """
+    check_range("size", size, 50, 4096, integer=True)
+    left, right, top, bottom = 40, 10, 30, 30
+    img = np.full((top + size + bottom, left + size + right, 3), 255, dtype=np.uint8)
+
+    def px(p: float, q: float) -> tuple[int, int]:
+        return int(round(left + p * size)), int(round(top + (1.0 - q) * size))
+
+    for r in rows:
+        missing = {"low", "high", "count", "mean_probability", "observed"} - set(r)
+        if missing:
+            raise InputError(f"rows must hold low, high, count, mean_probability and observed, got {sorted(r)}")
+        x0, y0 = px(r["low"], r["observed"])
+        x1, y1 = px(r["high"], 0.0)
+        cv2.rectangle(img, (x0 + 1, y0), (x1 - 1, y1), (120, 170, 230), -1)
+        cv2.circle(img, px(r["mean_probability"], r["observed"]), max(2, size // 120), (200, 40, 40), -1, cv2.LINE_AA)
+        cv2.putText(img, str(int(r["count"])), (x0 + 2, max(top + 10, y0 - 3)), _FONT, 0.3, (60, 60, 60), 1,
+                    cv2.LINE_AA)
+    cv2.line(img, px(0, 0), px(1, 1), (0, 0, 0), 1, cv2.LINE_AA)
+    cv2.rectangle(img, px(0, 1), px(1, 0), (0, 0, 0), 1)
+    for v in (0.0, 0.5, 1.0):
+        cv2.putText(img, f"{v:.1f}", (px(v, 0)[0] - 8, top + size + 14), _FONT, 0.35, (0, 0, 0), 1, cv2.LINE_AA)
+        cv2.putText(img, f"{v:.1f}", (4, px(0, v)[1] + 4), _FONT, 0.35, (0, 0, 0), 1, cv2.LINE_AA)
+    cv2.putText(img, "predicted P(right)", (left + size // 2 - 50, top + size + 26), _FONT, 0.35, (0, 0, 0), 1,
+                cv2.LINE_AA)
+    cv2.putText(img, title, (left, 18), _FONT, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
+    return img

@@ -41,6 +41,7 @@ import cv2
 import numpy as np
 
 from .._scoped import SharedSetting
+from ..calibration import ScoreCalibration
 from ..errors import InputError, ModelError, as_image, as_K, check_range, describe
 from ..geometry import apply_intrinsics, box_corners, cell_centers, transform_points
 from ..matching import CategoryMatches, match_features
@@ -128,6 +129,7 @@ class Detector:
         options: DetectorOptions | None = None,
         scale_estimator: ScaleEstimator | None = None,
         meta: dict[str, Any] | None = None,
+        score_calibration: ScoreCalibration | None = None,
     ) -> None:
         import torch
 
@@ -144,6 +146,10 @@ class Detector:
         self.options = options or DetectorOptions()
         self.scale_estimator = scale_estimator
         self.meta = dict(meta or {})
+        if score_calibration is not None and not isinstance(score_calibration, ScoreCalibration):
+            raise InputError(f"score_calibration must be a ScoreCalibration or None, got {describe(score_calibration)}")
+        #: Map from raw scores to P(right) (:mod:`lightproto.calibration`), from the model file; None = raw scores.
+        self.score_calibration = score_calibration
         if self.options.categories is not None:
             unknown = [c for c in self.options.categories if c not in bank.categories]
             if unknown:
@@ -195,7 +201,13 @@ class Detector:
         if isinstance(opts.get("categories"), list):
             opts["categories"] = tuple(opts["categories"])
         options = dataclasses.replace(parts.options, **opts)  # the caller's keywords on top of the file's
-        return cls(parts.backend, parts.bank, options, scale_estimator, meta={"path": str(parts.path), **parts.meta})
+        stored = parts.meta.get("score_calibration")
+        try:
+            calibration = None if stored is None else ScoreCalibration.from_dict(stored)
+        except ModelError as exc:
+            raise ModelError(f"{str(parts.path)!r}: {exc}") from None
+        return cls(parts.backend, parts.bank, options, scale_estimator, meta={"path": str(parts.path), **parts.meta},
+                   score_calibration=calibration)
 
     def with_options(self, **changes: Any) -> Detector:
         """A detector sharing this one's backend and prototypes, with some options changed.
@@ -458,6 +470,8 @@ class Detector:
             boxes = np.stack([_image_box(x, K, camera) for x in dets])
             kept = suppress_overlapping_boxes_2d(boxes, [x.category_id for x in dets], o.cross_category_iou)
             dets = [dets[i] for i in kept]
+        if o.min_score > 0.0:
+            dets = [x for x in dets if x.score >= o.min_score]
         if timings is not None:
             timings.update(spent)
         return dets
@@ -484,6 +498,8 @@ class Detector:
             k = float(np.linalg.norm(size))
             inl_pix = m.points2d[hyp.inliers]
             score = detection_score(inl_pix, m.scores[hyp.inliers], R, t / k, size / k, K, camera, cell_size)
+            if self.score_calibration is not None and self.options.calibrated_scores:
+                score = self.score_calibration.probability(score, len(inl_pix), name)
             det = Detection(
                 category=name,
                 category_id=int(m.category_id),

@@ -127,6 +127,14 @@ class DetectorOptions:
             detection of another category by at least this IoU (one object, one
             category; 0.5 by default); None keeps all, as the paper does (it suppresses only within
             a category).
+        min_score: drop detections scoring below this. With a model whose scores are
+            calibrated (``lightproto calibrate --score-data``, :mod:`lightproto.calibration`)
+            the score is the probability that the detection is right, and the model file
+            sets 0.5: what is more probably wrong than right is dropped. Without a
+            calibration the default is 0 (keep every detection, as the paper's evaluation
+            does). ``lightproto evaluate`` always uses 0: average precision ranks them all.
+        calibrated_scores: report calibrated scores where the model has a calibration
+            (False gives the raw ``coverage * similarity``, which ``lightproto calibrate`` fits).
         seed: seeds every random choice of the solvers.
         threads: torch intra-op threads for the backend, at most :data:`MAX_THREADS` (None =
             leave torch's setting). The detector applies it only while its backend runs and
@@ -156,6 +164,8 @@ class DetectorOptions:
     max_instances: int = 10
     categories: tuple[str, ...] | None = None
     cross_category_iou: float | None = 0.5
+    min_score: float = 0.0
+    calibrated_scores: bool = True
     seed: int = 0
     threads: int | None = None
 
@@ -186,6 +196,9 @@ class DetectorOptions:
         check_range("min_points", self.min_points, 6, C_INT_MAX, integer=True)
         check_range("max_instances", self.max_instances, 1, C_INT_MAX, integer=True)
         check_range("seed", self.seed, 0, 2**31 - 1, integer=True)
+        check_range("min_score", self.min_score, 0.0, 1.0)
+        if not isinstance(self.calibrated_scores, (bool, np.bool_)):
+            raise InputError(f"calibrated_scores must be True or False, got {describe(self.calibrated_scores)}")
         if self.cross_category_iou is not None:
             check_range("cross_category_iou", self.cross_category_iou, 0.0, 1.0, low_open=True)
         if self.threads is not None:

@@ -5,6 +5,12 @@ inlier cells divided by the number of feature cells that the detected 3D box cov
 the image (clipped to [0, 1]; occlusion lowers it), and ``similarity`` is the mean cosine
 similarity of the inlier matches (clipped to [0, 1]). A whole, well-matched object
 scores near 1; a fragment or a weak match low.
+
+This raw score ranks the detections of one image; its value is not a probability (on real
+photos without any target object a confident match on a non-object can outscore a real
+cup). A model calibrated by ``lightproto calibrate --score-data`` maps it, with the inlier
+count and the category, to the probability that the detection is right
+(:class:`lightproto.calibration.ScoreCalibration`), and the detector reports that instead.
 """
 
 from __future__ import annotations
