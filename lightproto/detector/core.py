@@ -37,7 +37,6 @@ import warnings
 from collections.abc import Callable, Iterable, Iterator, Sequence, Sized
 from typing import TYPE_CHECKING, Any
 
-import cv2
 import numpy as np
 
 from .._scoped import SharedSetting
@@ -371,11 +370,9 @@ class Detector:
         """Run the backend on one image resized to its input size; returns FeatureMaps."""
         import torch
 
-        H, W = self.backend.input_size
-        h, w = rgb.shape[:2]
-        if (h, w) != (H, W):
-            interp = cv2.INTER_AREA if (H < h and W < w) else cv2.INTER_LINEAR
-            rgb = cv2.resize(rgb, (W, H), interpolation=interp)
+        from ..features.base import resize_to_input
+
+        rgb = resize_to_input(rgb, self.backend.input_size)  # the backend's resize, as in training
         with _torch_threads(self.options.threads), torch.inference_mode():
             return self.backend(torch.from_numpy(np.ascontiguousarray(rgb))[None])
 

@@ -50,6 +50,7 @@ __all__ = [
     "IMAGENET_STD",
     "as_image_batch",
     "resize_images",
+    "resize_to_input",
     "resample_cells",
     "divisible_size",
     "normalize_features",
@@ -155,6 +156,38 @@ def resize_images(x: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
     if tuple(x.shape[-2:]) == tuple(size):
         return x
     return F.interpolate(x, size=tuple(size), mode="bilinear", align_corners=False, antialias=True)
+
+
+def resize_to_input(rgb: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """One uint8 RGB image at a backend's input size: the single resize of inference and training.
+
+    The detector (:meth:`lightproto.detector.Detector.features`) and the training data
+    (:func:`lightproto.training.data.annotate`) both call this, so a model sees its
+    training images and its inference images resized the same way. Area averaging when the
+    image shrinks in both directions (no aliasing), bilinear otherwise; OpenCV maps pixel
+    centres as :meth:`lightproto.types.Camera.resized` assumes (``u' = (u + 0.5) s - 0.5``).
+    :func:`resize_images` remains the float path of :meth:`FeatureBackend.preprocess` for
+    tensor batches of another size.
+
+    Args:
+        rgb: (h, w, 3) uint8 RGB image.
+        size: (H, W) target size in pixels.
+
+    Returns:
+        (H, W, 3) uint8 (``rgb`` itself when the size already matches).
+
+    Example:
+        >>> resize_to_input(np.zeros((480, 640, 3), np.uint8), (240, 320)).shape
+        (240, 320, 3)
+    """
+    import cv2
+
+    H, W = (int(v) for v in size)
+    h, w = rgb.shape[:2]
+    if (h, w) == (H, W):
+        return rgb
+    interp = cv2.INTER_AREA if (H < h and W < w) else cv2.INTER_LINEAR
+    return cv2.resize(rgb, (W, H), interpolation=interp)
 
 
 def _source_cells(n_dst: int, dst_stride: float, src_stride: float, device: torch.device) -> torch.Tensor:

@@ -13,7 +13,6 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
-import cv2
 import numpy as np
 import torch
 
@@ -173,14 +172,13 @@ def annotate(
         stride: backend stride; the maps are ``(H // stride, W // stride)``.
         image: an augmented version of ``sample.image`` to use instead of it.
     """
+    from ..features.base import resize_to_input
     from ..rasterize import rasterize
     from ..types import CATEGORIES
 
     H, W = input_size
     img = sample.image if image is None else image
-    h0, w0 = img.shape[:2]
-    if (h0, w0) != (H, W):
-        img = cv2.resize(img, (W, H), interpolation=cv2.INTER_AREA if H < h0 else cv2.INTER_LINEAR)
+    img = resize_to_input(img, (H, W))  # the backend's resize, as at inference
     cam: Camera = (
         sample.camera if (sample.camera.width, sample.camera.height) == (W, H) else sample.camera.resized(W, H)
     )

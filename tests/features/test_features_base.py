@@ -227,3 +227,21 @@ def test_paper_preset_is_the_official_configuration():
     assert (d.fg_ffn_dim, d.fg_dropout, d.level_strides, d.gn_groups) == (2048, 0.1, (12, 6, 3), 32)
     assert o.feature_dim == 128
     assert d.upsample == "bilinear"  # the paper; the official code's "nearest" is an option
+
+
+def test_resize_to_input_is_the_one_resize_of_inference_and_training():
+    from lightproto.features.base import resize_to_input
+
+    img = np.arange(4 * 6 * 3, dtype=np.uint8).reshape(4, 6, 3)
+    assert resize_to_input(img, (4, 6)) is img
+    # shrinking by 2 in both directions averages 2x2 blocks (area)
+    blocks = np.zeros((4, 4, 3), np.uint8)
+    blocks[:2, :2] = 10
+    blocks[:2, 2:] = 30
+    blocks[2:, :2] = 50
+    blocks[2:, 2:] = 70
+    small = resize_to_input(blocks, (2, 2))
+    np.testing.assert_array_equal(small[..., 0], [[10, 30], [50, 70]])
+    # growing is bilinear: a constant image stays constant, and the size is (H, W)
+    big = resize_to_input(np.full((3, 5, 3), 77, np.uint8), (7, 9))
+    assert big.shape == (7, 9, 3) and (big == 77).all()
