@@ -7,8 +7,9 @@ Importing lightproto does not import torch; the detector loads it on first use.
 
 from __future__ import annotations
 
+from .camera import Camera
 from .errors import DataError, InputError, LightprotoError, ModelError
-from .types import CATEGORIES, SYMMETRIC_CATEGORIES, Camera, Correspondences, Detection, PoseHypothesis
+from .types import CATEGORIES, SYMMETRIC_CATEGORIES, Correspondences, Detection, PoseHypothesis
 
 __version__ = "0.1.0"
 

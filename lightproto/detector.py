@@ -43,8 +43,11 @@ from typing import TYPE_CHECKING, Any
 import cv2
 import numpy as np
 
-from .errors import C_INT_MAX, InputError, ModelError, as_image, as_K, check_range, describe
+from .camera import DEFAULT_FOV_DEG, as_camera, camera_from_exif, guess_camera
+from .errors import C_INT_MAX, InputError, ModelError, as_image, check_range, describe
 from .geometry import apply_intrinsics, box_corners, cell_centers, project_points, transform_points
+from .io.exif import ExifInfo
+from .io.images import read_photo
 from .matching import CategoryMatches, MatchOptions, match_features
 from .types import F64, Camera, Detection, PoseHypothesis
 
@@ -154,45 +157,28 @@ class DetectorOptions:
         return tuple(f.name for f in dataclasses.fields(cls))
 
 
-def as_camera(camera: Any, width: int, height: int, name: str = "camera") -> Camera:
-    """A :class:`Camera` with the image size set, from a Camera or a (3, 3) K."""
-    if isinstance(camera, Camera):
-        if camera.width is None or camera.height is None:
-            return dataclasses.replace(camera, width=int(width), height=int(height))
-        if (camera.width, camera.height) != (width, height):
-            raise InputError(
-                f"{name} is for a {camera.width}x{camera.height} image, got a {width}x{height} image; "
-                "use camera.resized(width, height) if the image was resized"
-            )
-        return camera
-    if camera is None:
-        raise InputError(f"{name} must be a Camera or a 3x3 K, got None")
-    K = as_K(camera, name)
-    if K[0, 1] != 0:
-        raise InputError(f"{name} must have zero skew, got K[0, 1] = {K[0, 1]}")
-    return Camera(K[0, 0], K[1, 1], K[0, 2], K[1, 2], int(width), int(height))
-
-
-def resolve_camera(camera: Any, width: int, height: int, path: str | os.PathLike[str] | None = None) -> Camera:
+def resolve_camera(
+    camera: Any, width: int, height: int, path: str | os.PathLike[str] | None = None, exif: ExifInfo | None = None
+) -> Camera:
     """The camera of an image: the given one, else the EXIF focal length of ``path``, else a guess.
 
-    The guess (:func:`lightproto.imageio.guess_camera`, a
-    :data:`~lightproto.imageio.DEFAULT_FOV_DEG` field of view) warns once per process.
+    The guess (:func:`lightproto.camera.guess_camera`, a
+    :data:`~lightproto.camera.DEFAULT_FOV_DEG` field of view) warns once per process.
 
     Args:
         camera: a :class:`Camera`, a (3, 3) K, or None.
         width: the image width in pixels.
         height: the image height in pixels.
-        path: the image file, for its EXIF data.
+        path: the image file, for its EXIF data (read again: prefer ``exif``).
+        exif: the EXIF of the image already read (``lightproto.io.read_photo(path).exif``).
     """
-    from . import imageio
-
     if camera is not None:
         return as_camera(camera, width, height)
-    cam = imageio.camera_from_exif(path) if path is not None else None
+    source = exif if exif is not None else path
+    cam = camera_from_exif(source) if source is not None else None
     if cam is None:
-        _warn_guess(imageio.DEFAULT_FOV_DEG)
-        return imageio.guess_camera(width, height)
+        _warn_guess(DEFAULT_FOV_DEG)
+        return guess_camera(width, height)
     return cam if (cam.width, cam.height) == (width, height) else cam.resized(width, height)
 
 
@@ -384,11 +370,10 @@ class Detector:
         return rgb, cam, factor, matches, cell
 
     def _read(self, image: Any, camera: Any) -> tuple[np.ndarray, Camera]:
-        from . import imageio
-
         if isinstance(image, (str, os.PathLike)):
-            rgb = imageio.read_image(image)
-            return rgb, resolve_camera(camera, rgb.shape[1], rgb.shape[0], path=image)
+            photo = read_photo(image)
+            rgb = photo.rgb
+            return rgb, resolve_camera(camera, rgb.shape[1], rgb.shape[0], exif=photo.exif)
         rgb = as_image(image)
         return rgb, resolve_camera(camera, rgb.shape[1], rgb.shape[0])
 
@@ -400,15 +385,14 @@ class Detector:
         backend's input size) and the photo's camera (given, or from its EXIF, both for the
         full size) mapped exactly to it.
         """
-        from . import imageio
-
         if not isinstance(image, (str, os.PathLike)):
             rgb, cam = self._read(image, camera)
             return rgb, cam, 1
         H, W = self.backend.input_size
-        rgb, factor = imageio.read_image_reduced(image, (W, H))  # features() resizes to (W, H): only shrink
+        photo = read_photo(image, (W, H))  # features() resizes to (W, H): only shrink
+        rgb, factor = photo.rgb, photo.factor
         h, w = rgb.shape[:2]
-        cam = resolve_camera(camera, w * factor, h * factor, path=image)
+        cam = resolve_camera(camera, w * factor, h * factor, exif=photo.exif)
         return rgb, (cam if factor == 1 else cam.resized(w, h)), factor
 
     def _cell_pixels(self, h: int, w: int, stride: int, su: float, sv: float) -> F64:

@@ -140,24 +140,33 @@ def as_image(image: Any, name: str = "image", min_size: int = 8) -> NDArray[np.u
     return image
 
 
-def as_K(K: Any, name: str = "K") -> NDArray[np.float64]:
+def as_K(K: Any, name: str = "K", allow_skew: bool = False) -> NDArray[np.float64]:
     """Return a pinhole intrinsic matrix as a (3, 3) float64 array.
 
-    Accepts a :class:`lightproto.types.Camera` or anything array-like of shape
-    (3, 3), upper triangular, with finite positive focal lengths and last row (0, 0, 1).
-    A skew ``K[0, 1]`` is accepted here: the geometry and the rasterizer model it. The PnP
-    solvers and the :class:`~lightproto.Detector` refuse a nonzero skew themselves
-    (``solvers.pose._solver_K``), since OpenCV's and pycolmap's cameras have none.
+    Accepts a :class:`lightproto.camera.Camera` or anything array-like of shape (3, 3),
+    upper triangular, with finite positive focal lengths and last row (0, 0, 1). The
+    skew ``K[0, 1]`` must be 0 unless ``allow_skew``: the camera of lightproto (OpenCV's
+    and pycolmap's pinhole) has none, and a skewed K given to code that ignores
+    ``K[0, 1]`` would silently be another camera. Only code that models the skew (the
+    projection helpers of :mod:`lightproto.geometry` and the rasterizers) passes
+    ``allow_skew=True``.
+
+    Args:
+        K: a Camera or a (3, 3) array-like.
+        name: the argument's name, used in the error message.
+        allow_skew: accept a nonzero ``K[0, 1]``.
 
     Raises:
-        InputError: if ``K`` is not such a matrix.
+        InputError: if ``K`` is not such a matrix, or is skewed and ``allow_skew`` is False.
 
     Example:
         >>> as_K([[500, 0, 320], [0, 500, 240], [0, 0, 1]])[0]
         array([500.,   0., 320.])
+        >>> as_K([[500, 2, 320], [0, 500, 240], [0, 0, 1]], allow_skew=True)[0, 1]
+        2.0
     """
     if hasattr(K, "K") and not isinstance(K, np.ndarray):
-        return np.array(K.K, dtype=np.float64)
+        return np.array(K.K, dtype=np.float64)  # a Camera: validated, and without skew by construction
     try:
         a = np.array(K, dtype=np.float64)
     except (TypeError, ValueError):
@@ -170,6 +179,8 @@ def as_K(K: Any, name: str = "K") -> NDArray[np.float64]:
         raise InputError(f"{name} must have positive focal lengths, got fx={a[0, 0]}, fy={a[1, 1]}")
     if a[1, 0] != 0 or a[2, 0] != 0 or a[2, 1] != 0 or a[2, 2] != 1:
         raise InputError(f"{name} must be upper triangular with K[2] = (0, 0, 1), got {a.tolist()}")
+    if not allow_skew and a[0, 1] != 0:
+        raise InputError(f"{name} must have zero skew (K[0, 1] = 0), got K[0, 1] = {a[0, 1]}")
     return a
 
 

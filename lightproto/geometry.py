@@ -10,8 +10,8 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike
 
+from ._typing import F64
 from .errors import InputError, as_K, as_points
-from .types import F64
 
 __all__ = [
     "transform_points",
@@ -71,7 +71,7 @@ def apply_intrinsics(points_cam: ArrayLike, K: ArrayLike) -> F64:
         array([[345., 190.]])
     """
     p = as_points(points_cam, "points_cam", 3)
-    k = as_K(K)
+    k = as_K(K, allow_skew=True)
     z = p[:, 2]
     front = z > 0
     out = np.full((p.shape[0], 2), np.nan)
@@ -121,7 +121,7 @@ def unproject_pixels(pixels: ArrayLike, depth: ArrayLike, K: ArrayLike) -> F64:
     z = np.asarray(depth, dtype=np.float64).reshape(-1)
     if z.shape[0] != uv.shape[0]:
         raise InputError(f"depth must have {uv.shape[0]} entries, got {z.shape[0]}")
-    k = as_K(K)
+    k = as_K(K, allow_skew=True)
     y = (uv[:, 1] - k[1, 2]) / k[1, 1]
     x = (uv[:, 0] - k[0, 2] - k[0, 1] * y) / k[0, 0]
     return np.stack([x * z, y * z, z], axis=1)
@@ -165,7 +165,7 @@ def intrinsics_for_stride(K: ArrayLike, stride: float) -> F64:
         >>> intrinsics_for_stride(np.array([[400., 0., 319.5], [0., 400., 239.5], [0., 0., 1.]]), 4)[0]
         array([100. ,   0. ,  79.5])
     """
-    k = as_K(K).copy()
+    k = as_K(K, allow_skew=True).copy()
     k[0, 0] /= stride
     k[0, 1] /= stride
     k[1, 1] /= stride

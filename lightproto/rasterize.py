@@ -259,7 +259,7 @@ def rasterize(
     m = int(cats.shape[0])
     R = _as_rotations(rotations, m)
     t = _as_per_object(translations, "translations", (m, 3), positive=False)
-    k = as_K(K)
+    k = as_K(K, allow_skew=True)
     check_range("height", height, 1, None, integer=True)
     check_range("width", width, 1, None, integer=True)
     check_range("stride", stride, 1, None, integer=True)

@@ -1,4 +1,7 @@
-"""Small value types shared by every layer: cameras, correspondences, hypotheses, detections.
+"""Small value types shared by every layer: correspondences, hypotheses, detections, feature maps.
+
+:class:`~lightproto.camera.Camera` lives in :mod:`lightproto.camera` and is re-exported
+here (``from lightproto.types import Camera`` keeps working), as is the array alias ``F64``.
 
 Conventions (shared/DESIGN.md): OpenCV pinhole camera, ``X_cam = R @ X_obj + t``,
 ``u`` is the column; NOCS object frame with y up; metres for metric values and
@@ -9,15 +12,17 @@ This module imports numpy only, so that :mod:`lightproto.solvers` works without 
 
 from __future__ import annotations
 
-import math
-import os
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import NDArray
 
-from .errors import InputError, as_K, as_points, check_range, describe
+from ._typing import F64
+from .camera import Camera
+from .errors import InputError, as_points, check_range, describe
+from .geometry import box_corners as _box_corners
+from .geometry import transform_points
 
 if TYPE_CHECKING:  # pragma: no cover
     import torch
@@ -33,8 +38,6 @@ __all__ = [
     "FeatureMaps",
 ]
 
-F64 = NDArray[np.float64]
-
 #: The six NOCS categories in the order of their 1-based NOCS ids (bottle = 1).
 CATEGORIES: tuple[str, ...] = ("bottle", "bowl", "camera", "can", "laptop", "mug")
 
@@ -42,128 +45,6 @@ CATEGORIES: tuple[str, ...] = ("bottle", "bowl", "camera", "can", "laptop", "mug
 #: (NOCS / REAL275 convention). A mug whose handle is hidden is treated the same way
 #: by the metrics, per image.
 SYMMETRIC_CATEGORIES: frozenset[str] = frozenset({"bottle", "bowl", "can"})
-
-
-@dataclass(frozen=True)
-class Camera:
-    """An OpenCV pinhole camera without distortion.
-
-    Attributes:
-        fx, fy: focal lengths in pixels.
-        cx, cy: principal point in pixels; integer pixel coordinates are pixel centres,
-            so a centred principal point of a 640x480 image is (319.5, 239.5).
-        width, height: image size in pixels, or None where unknown.
-
-    Example:
-        >>> cam = Camera(fx=500.0, fy=500.0, cx=320.0, cy=240.0)
-        >>> cam.K[0]
-        array([500.,   0., 320.])
-    """
-
-    fx: float
-    fy: float
-    cx: float
-    cy: float
-    width: int | None = None
-    height: int | None = None
-
-    def __post_init__(self) -> None:
-        for name in ("fx", "fy"):
-            check_range(name, getattr(self, name), 0.0, None, low_open=True)
-            if not math.isfinite(getattr(self, name)):
-                raise InputError(f"{name} must be finite, got {getattr(self, name)}")
-        for name in ("cx", "cy"):
-            check_range(name, getattr(self, name))
-            if not math.isfinite(getattr(self, name)):
-                raise InputError(f"{name} must be finite, got {getattr(self, name)}")
-        for name in ("width", "height"):
-            v = getattr(self, name)
-            if v is not None:
-                check_range(name, v, 1, None, integer=True)
-        for name in ("fx", "fy", "cx", "cy"):
-            object.__setattr__(self, name, float(getattr(self, name)))
-        for name in ("width", "height"):
-            if getattr(self, name) is not None:
-                object.__setattr__(self, name, int(getattr(self, name)))
-
-    @property
-    def K(self) -> F64:
-        """(3, 3) float64 intrinsic matrix."""
-        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
-
-    @classmethod
-    def from_K(cls, K: ArrayLike, width: int | None = None, height: int | None = None) -> Camera:
-        """Build a camera from a (3, 3) intrinsic matrix (zero skew)."""
-        k = as_K(K)
-        if k[0, 1] != 0:
-            raise InputError(f"K must have zero skew, got K[0, 1] = {k[0, 1]}")
-        return cls(k[0, 0], k[1, 1], k[0, 2], k[1, 2], width, height)
-
-    @classmethod
-    def from_fov(cls, width: int, height: int, fov_deg: float) -> Camera:
-        """A camera with square pixels, a centred principal point and a horizontal field of view.
-
-        Args:
-            width: image width in pixels.
-            height: image height in pixels.
-            fov_deg: horizontal field of view in degrees, in (0, 180).
-
-        Example:
-            >>> round(Camera.from_fov(640, 480, 90.0).fx, 6)
-            320.0
-        """
-        check_range("width", width, 1, None, integer=True)
-        check_range("height", height, 1, None, integer=True)
-        check_range("fov_deg", fov_deg, 0.0, 180.0, low_open=True, high_open=True)
-        f = 0.5 * width / math.tan(math.radians(fov_deg) / 2.0)
-        return cls(f, f, (width - 1) / 2.0, (height - 1) / 2.0, int(width), int(height))
-
-    @classmethod
-    def from_exif(cls, path: str | os.PathLike[str], image_size: tuple[int, int] | None = None) -> Camera:
-        """The camera of a photo from its EXIF focal length (35 mm equivalent, as phones record it).
-
-        ``f_px = f35 * diagonal_px / 43.27`` (the 35 mm-equivalent focal length refers to the
-        diagonal of a 36 x 24 mm frame), with a centred principal point and the image size
-        after EXIF orientation; see :func:`lightproto.imageio.camera_from_exif`.
-
-        Args:
-            path: a JPEG or PNG file.
-            image_size: (width, height) if the image was resized after it was taken.
-
-        Raises:
-            InputError: if the file is unreadable or records no usable focal length
-                (then use :meth:`from_fov`).
-        """
-        from .imageio import camera_from_exif
-
-        cam = camera_from_exif(path, image_size)
-        if cam is None:
-            raise InputError(
-                f"path {str(path)!r} has no usable EXIF focal length; use Camera.from_fov(width, height, fov_deg)"
-            )
-        return cam
-
-    def resized(self, width: int, height: int) -> Camera:
-        """The same camera for the image resized to ``width`` x ``height`` pixels.
-
-        Pixel centres map exactly: ``u' = (u + 0.5) * sx - 0.5`` with ``sx = width / self.width``.
-
-        Raises:
-            InputError: if this camera has no image size, or ``width`` / ``height`` are not
-                positive integers.
-        """
-        if self.width is None or self.height is None:
-            raise InputError("camera must have width and height to be resized, got None")
-        check_range("width", width, 1, None, integer=True)
-        check_range("height", height, 1, None, integer=True)
-        sx, sy = width / self.width, height / self.height
-        return Camera(
-            self.fx * sx, self.fy * sy, (self.cx + 0.5) * sx - 0.5, (self.cy + 0.5) * sy - 0.5, int(width), int(height)
-        )
-
-    def to_dict(self) -> dict[str, Any]:
-        """JSON-ready dict of the fields."""
-        return {"fx": self.fx, "fy": self.fy, "cx": self.cx, "cy": self.cy, "width": self.width, "height": self.height}
 
 
 @dataclass(frozen=True, eq=False)
@@ -302,9 +183,7 @@ class Detection:
 
         The corner order is that of :func:`lightproto.geometry.box_corners`.
         """
-        from .geometry import box_corners, transform_points
-
-        return transform_points(box_corners(self.size), self.rotation, self.translation)
+        return transform_points(_box_corners(self.size), self.rotation, self.translation)
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict (schema in :mod:`lightproto.detector`)."""

@@ -153,8 +153,8 @@ def _check_outputs(json_path: str | None, out_dir: Path | None) -> None:
 
 
 def _parse_camera(text: str):
+    from ..camera import Camera
     from ..errors import InputError
-    from ..types import Camera
 
     try:
         fx, fy, cx, cy = (float(x) for x in text.split(","))
@@ -176,20 +176,21 @@ class _Prepared:
 
 def _prepare(path: Path, detector: Any, args: argparse.Namespace, fixed: Any) -> _Prepared:
     """Read ``path`` at the smallest JPEG reduction the backend and the overlay allow; its camera; matches."""
+    from ..camera import Camera
     from ..detector import resolve_camera
-    from ..imageio import read_image_reduced
-    from ..types import Camera
+    from ..io.images import read_photo
 
     H, W = detector.backend.input_size
     need = 1 if args.out is None else (args.overlay_size or 1 << 30)  # an overlay needs this long side
-    rgb, factor = read_image_reduced(path, (W, H), min_long_side=need)
-    h, w = rgb.shape[0] * factor, rgb.shape[1] * factor
+    photo = read_photo(path, (W, H), min_long_side=need)  # one read: the pixels and the EXIF
+    rgb, factor = photo.rgb, photo.factor
+    w, h = photo.full_size
     if fixed is not None:
         camera = resolve_camera(fixed, w, h)
     elif args.fov is not None:
         camera = Camera.from_fov(w, h, args.fov)
     else:
-        camera = resolve_camera(None, w, h, path=path)
+        camera = resolve_camera(None, w, h, exif=photo.exif)
     reduced = camera if factor == 1 else camera.resized(rgb.shape[1], rgb.shape[0])
     return _Prepared(rgb, factor, camera, reduced, detector.match(rgb))
 
@@ -222,7 +223,7 @@ def run(args: argparse.Namespace) -> int:
     from .._pipeline import prefetch
     from ..detector import Detector
     from ..errors import LightprotoError
-    from ..imageio import write_image
+    from ..io.images import write_image
 
     paths = _collect(args.inputs)
     out_dir = Path(args.out) if args.out else None

@@ -139,7 +139,7 @@ def rasterize(
         raise InputError(f"faces must index the {len(P)} vertices, got indices in [{F.min()}, {F.max()}]")
     if F.shape[0] >= 1 << _FACE_BITS:
         raise InputError(f"faces must number fewer than {1 << _FACE_BITS}, got {F.shape[0]}")
-    k = as_K(K)
+    k = as_K(K, allow_skew=True)
     check_range("height", height, 1, None, integer=True)
     check_range("width", width, 1, None, integer=True)
     check_range("near", near, 0.0, None, low_open=True)
