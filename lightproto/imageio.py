@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import sys
 import types
-from typing import Any
 
 from .camera import DEFAULT_FOV_DEG, camera_from_exif, guess_camera
 from .io import images as _images
@@ -40,27 +39,21 @@ __all__ = [
     "guess_camera",
     "DEFAULT_FOV_DEG",
     "FULL_FRAME_DIAGONAL_MM",
-    "MAX_IMAGE_PIXELS",  # noqa: F822 - forwarded to lightproto.io.images by _ImageioModule
+    "MAX_IMAGE_PIXELS",  # noqa: F822 - a property of _ImageioModule
     "check_pixel_limit",
     "decode_quietly",
 ]
 
-_FORWARDED = frozenset({"MAX_IMAGE_PIXELS"})
-
-
 class _ImageioModule(types.ModuleType):
-    """This module, with the settings of :mod:`lightproto.io.images` forwarded (one value, not a copy)."""
+    """This module, whose ``MAX_IMAGE_PIXELS`` is that of :mod:`lightproto.io.images` (one value, not a copy)."""
 
-    def __getattr__(self, name: str) -> Any:
-        if name in _FORWARDED:
-            return getattr(_images, name)
-        raise AttributeError(f"module {self.__name__!r} has no attribute {name!r}")
+    @property
+    def MAX_IMAGE_PIXELS(self) -> int | None:  # noqa: N802 - the module constant's name
+        return _images.MAX_IMAGE_PIXELS
 
-    def __setattr__(self, name: str, value: Any) -> None:
-        if name in _FORWARDED:
-            setattr(_images, name, value)
-        else:
-            super().__setattr__(name, value)
+    @MAX_IMAGE_PIXELS.setter
+    def MAX_IMAGE_PIXELS(self, value: int | None) -> None:  # noqa: N802
+        _images.MAX_IMAGE_PIXELS = value
 
 
 sys.modules[__name__].__class__ = _ImageioModule

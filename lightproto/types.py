@@ -7,7 +7,8 @@ Conventions (shared/DESIGN.md): OpenCV pinhole camera, ``X_cam = R @ X_obj + t``
 ``u`` is the column; NOCS object frame with y up; metres for metric values and
 units of the object's scale (its box diagonal) for "normalised" ones.
 
-This module imports numpy only, so that :mod:`lightproto.solvers` works without torch.
+This module imports numpy and the pure-Python modules below it only, so that
+:mod:`lightproto.solvers` works without torch.
 """
 
 from __future__ import annotations
