@@ -152,6 +152,7 @@ class Camera:
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict of the fields."""
+        return {"fx": self.fx, "fy": self.fy, "cx": self.cx, "cy": self.cy, "width": self.width, "height": self.height}
 
 
 def as_camera(camera: Any, width: int, height: int, name: str = "camera") -> Camera:

@@ -192,3 +192,10 @@ def test_exif_info_upright_size_follows_the_orientation():
     assert ExifInfo({"Orientation": 3}, (40, 30)).upright_size == (40, 30)
     assert ExifInfo({}, None).upright_size is None
     assert camera_from_exif(ExifInfo({}, (40, 30))) is None  # no EXIF, no camera
+
+
+def test_to_dict_round_trips_and_is_json_ready():
+    cam = Camera(591.0125, 590.16775, 322.525, 244.11084, 640, 480)
+    d = json.loads(json.dumps(cam.to_dict()))
+    assert d == {"fx": 591.0125, "fy": 590.16775, "cx": 322.525, "cy": 244.11084, "width": 640, "height": 480}
+    assert Camera(**d) == cam
