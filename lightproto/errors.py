@@ -162,7 +162,7 @@ def as_K(K: Any, name: str = "K", allow_skew: bool = False) -> NDArray[np.float6
     Example:
         >>> as_K([[500, 0, 320], [0, 500, 240], [0, 0, 1]])[0]
         array([500.,   0., 320.])
-        >>> as_K([[500, 2, 320], [0, 500, 240], [0, 0, 1]], allow_skew=True)[0, 1]
+        >>> float(as_K([[500, 2, 320], [0, 500, 240], [0, 0, 1]], allow_skew=True)[0, 1])
         2.0
     """
     if hasattr(K, "K") and not isinstance(K, np.ndarray):
