@@ -43,6 +43,7 @@ LAYERS: dict[str, int] = {
     "lightproto.rasterize": 3,
     "lightproto.metrics": 3,
     "lightproto.solvers": 3,
+    "lightproto.calibration": 3,
     "lightproto.testing": 3,
     # 4: torch backends; datasets
     "lightproto.features": 4,
@@ -55,7 +56,7 @@ LAYERS: dict[str, int] = {
     "lightproto.viz": 6,
     # 7: training (it validates with the detector and calibrates with the evaluation)
     "lightproto.training": 7,
-    "lightproto.losses": 7,
+    "lightproto.losses": 7,  # lightproto/training/losses.py once the training package is merged
     # 8: the command line and the public package
     "lightproto.commands": 8,
     "lightproto.cli": 8,
@@ -204,9 +205,13 @@ def find_cycles(graph: Mapping[str, Iterable[str]]) -> list[list[str]]:
 
 
 def layer_of(module: str, layers: Mapping[str, int]) -> int | None:
-    """The layer of the longest prefix of ``module`` in ``layers`` (whole dotted parts), or None."""
+    """The layer of the longest prefix of ``module`` in ``layers`` (whole dotted parts), or None.
+
+    A key without a dot (the package itself) names that one module, not everything in it,
+    so that a new module matches no entry until it is placed.
+    """
     parts = module.split(".")
-    for k in range(len(parts), 0, -1):
+    for k in range(len(parts), 1 if len(parts) > 1 else 0, -1):
         prefix = ".".join(parts[:k])
         if prefix in layers:
             return layers[prefix]
@@ -322,6 +327,11 @@ def test_checker_finds_a_planted_upward_import_and_a_forbidden_package(tmp_path)
     assert layer_violations(internal, layers) == ["pkg.low.x (layer 0) imports pkg.high (layer 1)"]
     assert find_cycles(internal) == [["pkg.high", "pkg.low.x", "pkg.high"]]
     assert external_violations(external, {"pkg.low": ("torch",)}) == ["pkg.low.z imports torch"]
+
+
+def test_layer_of_uses_the_longest_prefix_and_the_root_only_for_itself():
+    layers = {"p": 9, "p.a": 1, "p.a.b": 2}
+    assert [layer_of(m, layers) for m in ("p", "p.a", "p.a.c", "p.a.b.d", "p.z")] == [9, 1, 1, 2, None]
 
 
 def test_relative_imports_resolve_from_packages_and_modules():
