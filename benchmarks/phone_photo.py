@@ -11,7 +11,7 @@ path, decode and orientation included:
 * ``640x480``: the shipped example image (PNG);
 * ``phone, reduced``: ``detector(path)``, which decodes the JPEG at 1/4 (the smallest
   JPEG reduction still at least the backend input) and maps the EXIF camera to it;
-* ``phone, full decode``: ``read_image`` then ``detector(rgb, camera)``, as before.
+* ``phone, full decode``: ``read_photo`` (one read: pixels and EXIF) then ``detector(rgb, camera)``.
 
 It prints the median and minimum time per detection of each mode (one warm detector,
 runs interleaved), the ratio of the phone photo to the 640x480 image (issue 14's target:
@@ -39,7 +39,8 @@ EXAMPLE = ROOT / "examples" / "data" / "synthnocs" / "demo" / "00000" / "0001_co
 _PEAK = """
 import os, sys, threading, time
 from lightproto.detector import Detector
-from lightproto.imageio import camera_from_exif, read_image
+from lightproto.camera import camera_from_exif
+from lightproto.io import read_photo
 from lightproto.types import Camera
 page = os.sysconf("SC_PAGE_SIZE")
 def rss():
@@ -57,7 +58,8 @@ t.start()
 if sys.argv[3] == "reduced":
     det(sys.argv[2])
 else:
-    det(read_image(sys.argv[2]), camera_from_exif(sys.argv[2]))
+    photo = read_photo(sys.argv[2])  # one read for the pixels and the EXIF
+    det(photo.rgb, camera_from_exif(photo.exif))
 done.set()
 t.join()
 print((max(peak[0], rss()) - before) / 2**20)
@@ -73,6 +75,15 @@ def make_photo(path: Path) -> None:
     write_phone_photo(path, upright, orientation=6, focal_35mm=26, quality=90)
 
 
+def _full_decode(det, path: Path):
+    """The full-size path: one read of the file for the pixels and the EXIF, then detect."""
+    from lightproto.camera import camera_from_exif
+    from lightproto.io import read_photo
+
+    photo = read_photo(path)
+    return det(photo.rgb, camera_from_exif(photo.exif))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--runs", type=int, default=5)
@@ -80,7 +91,6 @@ def main() -> None:
     args = parser.parse_args()
 
     from lightproto.detector import Detector
-    from lightproto.imageio import camera_from_exif, read_image
     from lightproto.types import Camera
 
     with tempfile.TemporaryDirectory() as tmp:
@@ -91,7 +101,7 @@ def main() -> None:
         modes = {
             "640x480": lambda: det(str(EXAMPLE), small_cam),
             "phone, reduced": lambda: det(photo),
-            "phone, full decode": lambda: det(read_image(photo), camera_from_exif(photo)),
+            "phone, full decode": lambda: _full_decode(det, photo),
         }
         for fn in modes.values():
             fn()  # warm-up

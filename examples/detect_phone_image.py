@@ -16,7 +16,8 @@ from pathlib import Path
 
 from lightproto import Camera, Detector
 from lightproto.detector import resolve_camera
-from lightproto.imageio import read_image, write_image
+from lightproto.imageio import write_image
+from lightproto.io import read_photo
 from lightproto.viz import draw_detections
 
 EXAMPLE = Path(__file__).resolve().parent / "data" / "synthnocs" / "demo" / "00000" / "0003_color.png"
@@ -32,7 +33,8 @@ def main() -> None:
     args = parser.parse_args()
 
     path = Path(args.image) if args.image else EXAMPLE
-    rgb = read_image(path)  # RGB uint8, EXIF orientation applied
+    photo = read_photo(path)  # one read: RGB uint8 with the EXIF orientation applied, and the EXIF tags
+    rgb = photo.rgb
     h, w = rgb.shape[:2]
     if args.camera:
         fx, fy, cx, cy = (float(x) for x in args.camera.split(","))
@@ -42,7 +44,7 @@ def main() -> None:
     elif args.image is None:
         camera = EXAMPLE_CAMERA
     else:
-        camera = resolve_camera(None, w, h, path=path)  # EXIF focal length, else a documented guess
+        camera = resolve_camera(None, w, h, exif=photo.exif)  # EXIF focal length, else a documented guess
     print(f"{path.name}: {w}x{h}, fx={camera.fx:.1f} px")
 
     detector = Detector.load("default")
