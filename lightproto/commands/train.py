@@ -48,6 +48,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.pt")
     p.add_argument("--init-from", default=None, metavar="MODEL",
                    help="start from a model file's weights and vertex features ('default' or a path): fine-tuning")
+    p.add_argument("--device", default="cpu", metavar="DEVICE",
+                   help="where the step runs: cpu (default), cuda or cuda:N; the files written hold CPU tensors, "
+                   "and --resume may change it")
+    p.add_argument("--amp", action="store_true",
+                   help="bfloat16 autocast of the backend's forward pass (meant for --device cuda; losses in float32)")
+    p.add_argument("--max-minutes", type=float, default=None, metavar="M",
+                   help="stop (checkpoint + model written) once training has taken M minutes of wall time; the "
+                   "schedule stays planned for --iterations, so size those to finish first")
     p.add_argument("--stop-at", type=int, default=None, metavar="N",
                    help="stop after iteration N of the schedule (checkpoint + model written); "
                    "continue later with --resume")
@@ -90,6 +98,9 @@ def run(args: argparse.Namespace) -> int:
         val_every=args.val_every,
         val_images=args.val_images,
         init_from=args.init_from,
+        device=args.device,
+        amp=args.amp,
+        max_wall_s=None if args.max_minutes is None else 60.0 * args.max_minutes,
     )
     path = train(config, args.out, resume=args.resume, stop_at=args.stop_at)
     print(path)

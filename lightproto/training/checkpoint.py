@@ -15,11 +15,31 @@ from .._io import atomic_path
 from ..errors import InputError, ModelError
 from .config import RESUMABLE_CHANGES, TrainConfig
 
-__all__ = ["load_checkpoint", "save_checkpoint"]
+__all__ = ["load_checkpoint", "save_checkpoint", "to_host"]
 
 
 #: The entries of a checkpoint written by :func:`save_checkpoint`.
 _CHECKPOINT_KEYS = ("backend", "vertex_features", "optimizer", "iteration", "wall_s", "config")
+
+
+def to_host(value: Any) -> Any:
+    """``value`` with every tensor in it (nested in dicts, lists and tuples) detached and copied to the CPU.
+
+    What a run writes must load on a machine without its accelerator, and ``torch.load``
+    restores a tensor onto the device it was saved from unless told otherwise. CPU tensors
+    are detached but not copied.
+
+    Example:
+        >>> to_host({"w": torch.ones(2, requires_grad=True), "n": [3]})
+        {'w': tensor([1., 1.]), 'n': [3]}
+    """
+    if isinstance(value, torch.Tensor):
+        return value.detach().cpu()
+    if isinstance(value, dict):
+        return {k: to_host(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return type(value)(to_host(v) for v in value)
+    return value
 
 
 def _json_round_trip(value: Any) -> Any:
@@ -61,6 +81,10 @@ def load_checkpoint(
     path: Path, config: TrainConfig, backend: Any, vertex_features: nn.Parameter, optimizer: Any
 ) -> tuple[int, float]:
     """Restore a run from ``path`` into the given objects; returns (iteration, wall seconds before).
+
+    The checkpoint is read onto the CPU and copied into the objects on their own device, so a
+    run may resume on another device than the one that wrote it (the optimiser's state
+    follows its parameters).
 
     Raises:
         InputError: if the checkpoint does not exist or was written by a run of another
@@ -123,10 +147,10 @@ def save_checkpoint(
         wall: wall-clock seconds of training so far (all pieces of the run).
         config: the run's configuration (stored as JSON; :func:`load_checkpoint` compares it).
     """
-    payload = {
-        "backend": backend.state_dict(),
-        "vertex_features": vf.detach().clone(),
-        "optimizer": opt.state_dict(),
+    payload = {  # CPU tensors, so that a checkpoint written on a GPU resumes on any machine
+        "backend": to_host(backend.state_dict()),
+        "vertex_features": vf.detach().cpu().clone(),
+        "optimizer": to_host(opt.state_dict()),
         "iteration": it,
         "wall_s": wall,
         "config": json.dumps(config.to_dict()),

@@ -3,22 +3,59 @@
 from __future__ import annotations
 
 import dataclasses
+import re
 from dataclasses import dataclass, field
 from typing import Any
+
+import torch
 
 from ..errors import InputError, check_range
 from ..features.base import check_choice
 from .losses import KAPPA
 from .schedule import SCHEDULES
 
-__all__ = ["TARGETS", "RESUMABLE_CHANGES", "TrainConfig"]
+__all__ = ["TARGETS", "RESUMABLE_CHANGES", "TrainConfig", "check_device"]
 
 #: Accepted values of ``TrainConfig.targets``.
 TARGETS: tuple[str, ...] = ("vertices", "cells-hard", "cells-soft")
-#: ``TrainConfig`` fields a resumed run may change: they do not change what is trained.
+#: ``TrainConfig`` fields a resumed run may change: they do not change what is trained. ``device`` and
+#: ``amp`` are among them so that a run can continue on another machine (a GPU run on a CPU, or back).
 RESUMABLE_CHANGES: frozenset[str] = frozenset(
-    {"threads", "workers", "log_every", "checkpoint_every", "val_data", "val_every", "val_images", "inference"}
+    {"threads", "workers", "log_every", "checkpoint_every", "val_data", "val_every", "val_images", "inference",
+     "device", "amp", "max_wall_s"}
 )
+#: The device names ``TrainConfig.device`` accepts: ``"cpu"``, ``"cuda"`` or ``"cuda:N"``.
+_DEVICE_FORMAT = re.compile(r"cpu|cuda(:[0-9]+)?")
+
+
+def check_device(name: str, value: Any) -> torch.device:
+    """The torch device named ``value``, checked against what this process can use.
+
+    Args:
+        name: the argument's name, used in error messages.
+        value: ``"cpu"``, ``"cuda"`` (the current CUDA device) or ``"cuda:N"``.
+
+    Returns:
+        The :class:`torch.device`.
+
+    Raises:
+        InputError: for another name, for CUDA when ``torch.cuda.is_available()`` is False,
+            or for a CUDA index this process does not see.
+
+    Example:
+        >>> check_device("device", "cpu")
+        device(type='cpu')
+    """
+    if not isinstance(value, str) or not _DEVICE_FORMAT.fullmatch(value):
+        raise InputError(f"{name} must be 'cpu', 'cuda' or 'cuda:N', got {value!r}")
+    device = torch.device(value)
+    if device.type == "cuda":
+        if not torch.cuda.is_available():
+            raise InputError(f"{name} must be 'cpu' here: torch.cuda.is_available() is False, got {value!r}")
+        count = torch.cuda.device_count()
+        if device.index is not None and device.index >= count:
+            raise InputError(f"{name} must be a CUDA device in [0, {count}), got {value!r}")
+    return device
 
 
 def _check_optional_count(name: str, value: Any) -> None:
@@ -75,6 +112,15 @@ class TrainConfig:
         val_every: iterations between validations (0 = only at the end when val_data is set).
         val_images: images per validation.
         inference: inference defaults written into the model file.
+        device: where the step runs (:func:`check_device`): ``"cpu"``, ``"cuda"`` or ``"cuda:N"``.
+            The backend, the vertex features, the batches and the losses live there; checkpoints
+            and the model file hold CPU tensors whatever it is, so a run resumes or loads anywhere.
+        amp: run the backend's forward pass under bfloat16 autocast (meant for CUDA; bfloat16
+            needs no loss scaling). The losses are computed in float32 on its float32-cast maps.
+        max_wall_s: stop once the run's training wall time (all pieces) reaches this many
+            seconds, writing the checkpoint and the model file as at ``stop_at``; None = no
+            limit. The schedule stays planned for ``iterations``, so a run stopped this way
+            has not annealed: it is a deadline's safety net, not a way to plan a run.
         init_from: a model file (or "default") whose backend weights and vertex features
             start the training (fine-tuning on your own data); its backend configuration and
             prototypes replace ``backend``, ``backend_config`` and ``n_vertices``.
@@ -110,6 +156,9 @@ class TrainConfig:
     val_images: int = 50
     inference: dict[str, Any] = field(default_factory=dict)
     init_from: str | None = None
+    device: str = "cpu"
+    amp: bool = False
+    max_wall_s: float | None = None
 
     def __post_init__(self) -> None:
         if isinstance(self.data, str) or not self.data:
@@ -143,6 +192,11 @@ class TrainConfig:
         check_range("checkpoint_every", self.checkpoint_every, 1, None, integer=True)
         check_range("val_every", self.val_every, 0, None, integer=True)
         check_range("val_images", self.val_images, 1, None, integer=True)
+        check_device("device", self.device)
+        if not isinstance(self.amp, bool):
+            raise InputError(f"amp must be True or False, got {self.amp!r}")
+        if self.max_wall_s is not None:
+            check_range("max_wall_s", self.max_wall_s, 0.0, None, low_open=True)
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict of the fields."""

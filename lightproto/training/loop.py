@@ -24,7 +24,7 @@ from torch import nn
 
 from .._scoped import SharedSetting
 from ..features.base import seeded
-from .checkpoint import load_checkpoint, save_checkpoint
+from .checkpoint import load_checkpoint, save_checkpoint, to_host
 from .config import TrainConfig
 from .data import AnnotatedImages, MixSampler, collate, open_datasets
 from .objective import compute_losses, trained_bank
@@ -124,7 +124,7 @@ def build_model_file(backend: Any, bank: Any, config: TrainConfig, meta: dict[st
     return ModelFile(
         backend_name=backend.name,
         backend_config=backend.config,
-        state_dict=backend.state_dict(),
+        state_dict=to_host(backend.state_dict()),  # a model trained on a GPU loads on any machine
         categories=list(bank.categories),
         prototypes=bank.to_state(),
         inference=inference,
@@ -149,12 +149,17 @@ def train(
         progress: show a progress bar.
         stop_at: stop after this iteration (checkpoint and model file written), so that a
             long schedule can run in pieces with ``resume``; None = run to the end.
+
+    The step runs on ``config.device``; the checkpoint and the model file hold CPU tensors
+    whatever the device, and ``resume`` works across devices.
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     # A library call must not change process-wide state: the run is seeded inside a fork of
-    # torch's random generator, and its thread count holds only while it runs.
-    with seeded(config.seed), torch_threads(config.threads):
+    # torch's random generator (and the CUDA device's, on CUDA), and its thread count holds only while it runs.
+    device = torch.device(config.device)  # checked by TrainConfig
+    fork_device = torch.random.fork_rng(devices=[device]) if device.type == "cuda" else contextlib.nullcontext()
+    with fork_device, seeded(config.seed), torch_threads(config.threads):
         return _train(config, out, resume, progress, stop_at)
 
 
@@ -173,9 +178,11 @@ def _train(config: TrainConfig, out: Path, resume: bool, progress: bool, stop_at
     else:
         backend = build_backend(config.backend, config.backend_config)
         bank = PrototypeBank.default(feature_dim=backend.feature_dim, seed=config.seed, n_vertices=config.n_vertices)
-    vertex_features = nn.Parameter(torch.from_numpy(np.asarray(bank.features, dtype=np.float32).copy()))
-    valid = torch.from_numpy(np.asarray(bank.valid).copy())
-    prototype_vertices = torch.from_numpy(np.asarray(bank.vertices_padded, dtype=np.float32).copy())
+    device = torch.device(config.device)
+    backend.to(device)  # the whole backend, its frozen trunk and buffers included
+    vertex_features = nn.Parameter(torch.from_numpy(np.asarray(bank.features, dtype=np.float32).copy()).to(device))
+    valid = torch.from_numpy(np.asarray(bank.valid).copy()).to(device)
+    prototype_vertices = torch.from_numpy(np.asarray(bank.vertices_padded, dtype=np.float32).copy()).to(device)
     optimizer = torch.optim.AdamW(param_groups(backend, vertex_features, config.weight_decay), lr=config.lr)
     start, wall_before = 0, 0.0
     ckpt_path = out / "checkpoint.pt"
@@ -211,14 +218,22 @@ def _train(config: TrainConfig, out: Path, resume: bool, progress: bool, stop_at
             optimizer.step()
             it += 1
             elapsed = time.perf_counter() - t0
-            if it % config.log_every == 0 or it == end:
+            out_of_time = config.max_wall_s is not None and wall_before + elapsed >= config.max_wall_s
+            if it % config.log_every == 0 or it == end or out_of_time:
                 rec = {"iteration": it, "lr": lr, "wall_s": round(wall_before + elapsed, 2),
                        **{k: round(float(v.detach()), 5) for k, v in losses.items()}}
                 _write_record(logf, rec)
                 bar.set_postfix(loss=f"{float(losses['loss'].detach()):.3f}", lr=f"{lr:.1e}")
             bar.update(1)
-            if it % config.checkpoint_every == 0 or it == end:
+            out_of_time = out_of_time and it < end
+            if out_of_time:
+                log.warning("max_wall_s=%g reached at iteration %d of %d: stopping before the schedule has annealed",
+                            config.max_wall_s, it, config.iterations)
+                _write_record(logf, {"iteration": it, "stopped": "max_wall_s"})
+            if it % config.checkpoint_every == 0 or it == end or out_of_time:
                 save_checkpoint(ckpt_path, backend, vertex_features, optimizer, it, wall_before + elapsed, config)
+            if out_of_time:
+                break
             if config.val_data and config.val_every and it % config.val_every == 0 and it < config.iterations:
                 _log_validation(logf, backend, bank, vertex_features, config, it)
     bar.close()

@@ -141,7 +141,8 @@ def _memory_and_penalty(
     """(C * V, D) unit vertex features, the (C * V,) logit penalty (-inf on padded slots) and V."""
     C, V, D = vertex_features.shape
     memory = F.normalize(vertex_features, dim=-1).reshape(C * V, D).to(dtype)
-    penalty = torch.zeros(C * V, dtype=dtype).masked_fill(~valid.reshape(-1), float("-inf"))
+    penalty = torch.zeros(C * V, dtype=dtype, device=vertex_features.device)
+    penalty = penalty.masked_fill(~valid.reshape(-1), float("-inf"))
     return memory, penalty, V
 
 
@@ -154,7 +155,7 @@ def _block_logits(
     changed in place) until the next block is drawn.
     """
     N = f.shape[0]
-    buf = torch.empty(min(LOSS_BLOCK_ROWS, N), memory.shape[0], dtype=f.dtype)
+    buf = torch.empty(min(LOSS_BLOCK_ROWS, N), memory.shape[0], dtype=f.dtype, device=f.device)
     for lo in range(0, N, LOSS_BLOCK_ROWS):
         hi = min(lo + LOSS_BLOCK_ROWS, N)
         z = buf[: hi - lo]
@@ -181,7 +182,7 @@ class _BlockedContrastive(torch.autograd.Function):
         ctx: Any, f: torch.Tensor, memory: torch.Tensor, penalty: torch.Tensor, kappa: float,
         category_ids: torch.Tensor, vertex_ids: torch.Tensor | None, target_probs: torch.Tensor | None, V: int,
     ) -> torch.Tensor:
-        lse = torch.empty(f.shape[0], dtype=f.dtype)
+        lse = torch.empty(f.shape[0], dtype=f.dtype, device=f.device)
         for lo, hi, z in _block_logits(f, memory, penalty, kappa):
             m = z.max(dim=1).values
             lse[lo:hi] = m + z.sub_(m[:, None]).exp_().sum(dim=1).log_()
@@ -200,7 +201,7 @@ class _BlockedContrastive(torch.autograd.Function):
         grad_memory = torch.zeros_like(memory)
         for lo, hi, z in _block_logits(f, memory, penalty, kappa):
             p = z.sub_(lse[lo:hi, None]).exp_()  # softmax
-            rows = torch.arange(hi - lo)
+            rows = torch.arange(hi - lo, device=f.device)
             if ctx.hard:
                 p[rows, category_ids[lo:hi] * V + tgt[lo:hi]] -= 1.0
             else:
@@ -217,7 +218,7 @@ def _target_rows(memory: torch.Tensor, category_ids: torch.Tensor, vertex_ids: t
     if vertex_ids is not None:
         return memory[category_ids * V + vertex_ids]
     assert target_probs is not None
-    out = torch.empty(category_ids.shape[0], memory.shape[1], dtype=memory.dtype)
+    out = torch.empty(category_ids.shape[0], memory.shape[1], dtype=memory.dtype, device=memory.device)
     for c, rows in _rows_by_category(category_ids):
         out[rows] = target_probs[rows].to(memory.dtype) @ memory[c * V : (c + 1) * V]
     return out
@@ -294,7 +295,7 @@ def soft_vertex_targets(
     with torch.no_grad():
         cats = category_ids.long()
         p = points.to(torch.float32)
-        out = torch.empty(p.shape[0], vertices.shape[1], dtype=torch.float32)
+        out = torch.empty(p.shape[0], vertices.shape[1], dtype=torch.float32, device=p.device)
         for c, rows in _rows_by_category(cats):  # |p|^2 + |v|^2 - 2 p.v, one product (no (N, V, 3) tensor)
             v = vertices[c].to(torch.float32)
             d2 = torch.addmm(v.square().sum(1)[None], p[rows], v.T, alpha=-2.0).add_(p[rows].square().sum(1)[:, None])

@@ -11,6 +11,7 @@ import torch
 from torch import nn
 
 from ..errors import InputError
+from ..types import FeatureMaps
 from .config import TrainConfig
 from .data import BRANCHES, Annotation, AnnotationBranch
 from .losses import (
@@ -47,11 +48,11 @@ class _Rows:
     points: torch.Tensor | None = None
 
 
-def _cat(parts: list[np.ndarray], dtype: Any, width: int | None = None) -> torch.Tensor:
-    """The parts concatenated into one tensor of ``dtype``; (0,) or (0, width) when there are none."""
+def _cat(parts: list[np.ndarray], dtype: Any, device: torch.device, width: int | None = None) -> torch.Tensor:
+    """The parts concatenated into one tensor of ``dtype`` on ``device``; (0,) or (0, width) when there are none."""
     if not parts:
-        return torch.zeros((0,) if width is None else (0, width), dtype=dtype)
-    return torch.from_numpy(np.concatenate(parts)).to(dtype)
+        return torch.zeros((0,) if width is None else (0, width), dtype=dtype, device=device)
+    return torch.from_numpy(np.concatenate(parts)).to(device=device, dtype=dtype)
 
 
 def _object_selections(
@@ -84,22 +85,28 @@ def _owned_cells(annots: AnnotationBranch, o: int) -> np.ndarray:
     return np.flatnonzero(annots.targets.object_index == o)
 
 
-def _vertex_rows(batch: Sequence[Annotation], branch: str, limit: int | None, rng: np.random.Generator) -> _Rows:
-    """Rows at the projections of every object's visible vertices (at most ``limit`` per object, drawn by ``rng``)."""
+def _vertex_rows(
+    batch: Sequence[Annotation], branch: str, limit: int | None, rng: np.random.Generator, device: torch.device
+) -> _Rows:
+    """Rows at the projections of every object's visible vertices (at most ``limit`` per object, drawn by ``rng``).
+
+    The rows' tensors are on ``device`` (the maps' device).
+    """
     bi, cells, cats, verts = [], [], [], []
     for b, annots, o, category, vid in _object_selections(batch, branch, _visible_vertices, limit, rng):
         bi.append(np.full(vid.size, b, np.int64))
         cells.append(annots.cells[o, vid])
         cats.append(np.full(vid.size, category, np.int64))
         verts.append(vid.astype(np.int64))
-    return _Rows(category_ids=_cat(cats, torch.int64), vertex_ids=_cat(verts, torch.int64),
-                 batch_index=_cat(bi, torch.int64), cells=_cat(cells, torch.float32, 2))
+    return _Rows(category_ids=_cat(cats, torch.int64, device), vertex_ids=_cat(verts, torch.int64, device),
+                 batch_index=_cat(bi, torch.int64, device), cells=_cat(cells, torch.float32, device, 2))
 
 
 def _owned_cell_rows(
-    batch: Sequence[Annotation], branch: str, limit: int | None, rng: np.random.Generator, map_size: tuple[int, int]
+    batch: Sequence[Annotation], branch: str, limit: int | None, rng: np.random.Generator, map_size: tuple[int, int],
+    device: torch.device,
 ) -> _Rows:
-    """Rows at every object's owned cells (at most ``limit`` per object, drawn by ``rng``)."""
+    """Rows at every object's owned cells (at most ``limit`` per object, drawn by ``rng``), on ``device``."""
     h, w = map_size
     flat, cats, verts, points = [], [], [], []
     for b, annots, _, category, sel in _object_selections(batch, branch, _owned_cells, limit, rng):
@@ -108,8 +115,8 @@ def _owned_cell_rows(
         cats.append(np.full(sel.size, category, np.int64))
         verts.append(t.vertex_index[sel])
         points.append(t.points[sel])
-    return _Rows(category_ids=_cat(cats, torch.int64), vertex_ids=_cat(verts, torch.int64),
-                 flat_index=_cat(flat, torch.int64), points=_cat(points, torch.float32, 3))
+    return _Rows(category_ids=_cat(cats, torch.int64, device), vertex_ids=_cat(verts, torch.int64, device),
+                 flat_index=_cat(flat, torch.int64, device), points=_cat(points, torch.float32, device, 3))
 
 
 def _contrastive_term(
@@ -118,11 +125,12 @@ def _contrastive_term(
 ) -> torch.Tensor:
     """The contrastive loss of one branch under ``config.targets``."""
     if config.targets == "vertices":
-        rows = _vertex_rows(batch, branch, config.max_vertices_per_object, rng)
+        rows = _vertex_rows(batch, branch, config.max_vertices_per_object, rng, maps.device)
         assert rows.batch_index is not None and rows.cells is not None
         feats = gather_bilinear(maps, rows.batch_index, rows.cells)
     else:
-        rows = _owned_cell_rows(batch, branch, config.max_cells_per_object, rng, (maps.shape[-2], maps.shape[-1]))
+        rows = _owned_cell_rows(batch, branch, config.max_cells_per_object, rng, (maps.shape[-2], maps.shape[-1]),
+                                maps.device)
         assert rows.flat_index is not None
         feats = gather_cells(maps, rows.flat_index)
     if config.targets == "cells-soft":
@@ -132,6 +140,25 @@ def _contrastive_term(
         q = soft_vertex_targets(rows.points, rows.category_ids, prototype_vertices, valid, config.soft_sigma)
         return soft_contrastive_loss(feats, rows.category_ids, q, vertex_features, valid, config.kappa)
     return vertex_contrastive_loss(feats, rows.category_ids, rows.vertex_ids, vertex_features, valid, config.kappa)
+
+
+def _forward(backend: Any, images: torch.Tensor, amp: bool) -> FeatureMaps:
+    """The backend's maps of ``images``; with ``amp``, computed under bfloat16 autocast and cast back to float32.
+
+    Only the forward pass is autocast: the losses (a log-sum-exp over thousands of vertex slots)
+    run in float32 on the float32 maps, so mixed precision changes the backbone's arithmetic only.
+    """
+    if not amp:
+        return backend(images)
+    with torch.autocast(backend.device.type, dtype=torch.bfloat16):
+        fm = backend(images)
+    return FeatureMaps(fm.mean.float(), fm.instance.float(), _float_or_none(fm.fg_mean),
+                       _float_or_none(fm.fg_instance), fm.stride)
+
+
+def _float_or_none(t: torch.Tensor | None) -> torch.Tensor | None:
+    """``t`` as float32 (None stays None)."""
+    return None if t is None else t.float()
 
 
 def compute_losses(
@@ -145,7 +172,7 @@ def compute_losses(
         vertex_features: (C, V, D) learnable vertex features.
         valid: (C, V) bool, False for padded slots.
         batch: the batch's annotations.
-        config: the run's configuration (``targets``, caps, ``kappa``, ``mask_weight``).
+        config: the run's configuration (``targets``, caps, ``kappa``, ``mask_weight``, ``amp``).
         rng: draws the rows kept under the per-object caps.
         prototype_vertices: (C, V, 3) float32 prototype vertices (unit diagonal); needed by
             ``targets="cells-soft"``.
@@ -155,8 +182,8 @@ def compute_losses(
         backend has foreground maps and ``mask_weight > 0``), ``bce_mean`` and ``bce_instance``
         (foreground maps and ``fg_bce_weight > 0``) and their total ``loss``.
     """
-    images = torch.from_numpy(np.stack([a.image for a in batch]))
-    fm = backend(images)
+    images = torch.from_numpy(np.stack([a.image for a in batch]))  # the backend moves them to its device
+    fm = _forward(backend, images, config.amp)
     out: dict[str, torch.Tensor] = {}
     for branch, maps in zip(BRANCHES, (fm.mean, fm.instance), strict=True):
         out[f"contrast_{branch}"] = _contrastive_term(
@@ -164,7 +191,8 @@ def compute_losses(
         )
     loss = 0.5 * (out["contrast_mean"] + out["contrast_instance"])
     if fm.fg_mean is not None and fm.fg_instance is not None and (config.mask_weight > 0 or config.fg_bce_weight > 0):
-        gm, gi = (torch.from_numpy(np.stack([a.branch(branch).foreground for a in batch])) for branch in BRANCHES)
+        gm, gi = (torch.from_numpy(np.stack([a.branch(branch).foreground for a in batch])).to(fm.fg_mean.device)
+                  for branch in BRANCHES)
         for name, fg_loss, weight in (("dice", dice_loss, config.mask_weight),
                                       ("bce", foreground_bce_loss, config.fg_bce_weight)):
             if weight > 0:
@@ -182,4 +210,4 @@ def trained_bank(bank: Any, vertex_features: torch.Tensor) -> Any:
         bank: the run's :class:`~lightproto.prototypes.PrototypeBank`.
         vertex_features: (C, V, D) float32 learnt vertex features (any norm).
     """
-    return bank.with_features(torch.nn.functional.normalize(vertex_features.detach(), dim=-1).numpy())
+    return bank.with_features(torch.nn.functional.normalize(vertex_features.detach(), dim=-1).cpu().numpy())

@@ -7,6 +7,7 @@ from typing import Any
 
 from torch import nn
 
+from ..types import FeatureMaps
 from .config import TrainConfig
 from .data import parse_dataset_spec
 from .objective import trained_bank
@@ -19,6 +20,28 @@ log = logging.getLogger(__name__)
 VAL_THRESHOLDS = (0.3, 0.4, 0.5, 0.6, 0.7, 0.8)
 
 
+class _HostMaps(nn.Module):
+    """A backend whose feature maps come back on the CPU, where the detector matches and solves.
+
+    The backend itself runs where it is (validation during a GPU run computes its features on
+    the GPU); the wrapper exposes what :class:`~lightproto.detector.Detector` reads of a backend.
+    """
+
+    def __init__(self, backend: Any) -> None:
+        super().__init__()
+        self.backend = backend
+        self.input_size = backend.input_size
+        self.feature_dim = backend.feature_dim
+        self.stride = backend.stride
+        self.has_foreground = backend.has_foreground
+
+    def forward(self, images: Any) -> FeatureMaps:
+        """The backend's maps of ``images``, copied to the CPU."""
+        fm = self.backend(images)
+        return FeatureMaps(fm.mean.cpu(), fm.instance.cpu(), None if fm.fg_mean is None else fm.fg_mean.cpu(),
+                           None if fm.fg_instance is None else fm.fg_instance.cpu(), fm.stride)
+
+
 def validate(backend: Any, bank: Any, vf: nn.Parameter, config: TrainConfig, it: int) -> dict[str, Any]:
     """Quick validation on the first ``val_images`` images (UniDP, scale-agnostic 6-class mean).
 
@@ -28,6 +51,8 @@ def validate(backend: Any, bank: Any, vf: nn.Parameter, config: TrainConfig, it:
     one for 10deg0.5d, with that threshold as ``t2`` (what ``lightproto calibrate`` would
     pick on these images), and 10deg0.5d at every threshold as ``by_t2``. The other
     inference options come from ``config.inference`` (except ``threads``: training owns them).
+
+    The backend's forward pass runs on its own device; matching and solving run on the CPU.
 
     Args:
         backend: the feature backend being trained (its train/eval mode is restored).
@@ -48,7 +73,8 @@ def validate(backend: Any, bank: Any, vf: nn.Parameter, config: TrainConfig, it:
     try:
         trained = trained_bank(bank, vf)
         known = set(DetectorOptions.field_names()) - {"threads"}
-        det = Detector(backend, trained, DetectorOptions(**{k: v for k, v in config.inference.items() if k in known}))
+        options = DetectorOptions(**{k: v for k, v in config.inference.items() if k in known})
+        det = Detector(_HostMaps(backend), trained, options)
         root, split = parse_dataset_spec(config.val_data or "")
         best, table = calibrate_similarity(det, NOCSDataset(root, split=split), VAL_THRESHOLDS,
                                            limit=config.val_images, progress=False)
