@@ -218,14 +218,13 @@ def _train(config: TrainConfig, out: Path, resume: bool, progress: bool, stop_at
             optimizer.step()
             it += 1
             elapsed = time.perf_counter() - t0
-            out_of_time = config.max_wall_s is not None and wall_before + elapsed >= config.max_wall_s
+            out_of_time = config.max_wall_s is not None and wall_before + elapsed >= config.max_wall_s and it < end
             if it % config.log_every == 0 or it == end or out_of_time:
                 rec = {"iteration": it, "lr": lr, "wall_s": round(wall_before + elapsed, 2),
                        **{k: round(float(v.detach()), 5) for k, v in losses.items()}}
                 _write_record(logf, rec)
                 bar.set_postfix(loss=f"{float(losses['loss'].detach()):.3f}", lr=f"{lr:.1e}")
             bar.update(1)
-            out_of_time = out_of_time and it < end
             if out_of_time:
                 log.warning("max_wall_s=%g reached at iteration %d of %d: stopping before the schedule has annealed",
                             config.max_wall_s, it, config.iterations)
