@@ -45,7 +45,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tools"))
 
 from lightproto import Camera  # noqa: E402
-from lightproto.geometry import apply_intrinsics, box_corners, transform_points  # noqa: E402
+from lightproto.geometry import box_corners, project_camera_points, transform_points  # noqa: E402
 
 #: Objectron's models and the lightproto category each corresponds to (None: not one of the six).
 OBJECTRON_MODELS = {"Cup": "mug", "Camera": "camera", "Chair": None, "Shoe": None}
@@ -122,8 +122,8 @@ def lightproto_boxes(image: np.ndarray, detector: object, fov: float) -> list[di
     out = []
     for d in detector(image, camera):  # type: ignore[operator]
         corners = transform_points(box_corners(d.size), d.rotation, d.translation)
-        uv = apply_intrinsics(corners[corners[:, 2] > 1e-6], camera.K)
-        box = [*uv.min(0).tolist(), *uv.max(0).tolist()] if len(uv) else [0.0] * 4
+        uv, front = project_camera_points(corners, camera.K, min_depth=1e-6)
+        box = [*uv[front].min(0).tolist(), *uv[front].max(0).tolist()] if front.any() else [0.0] * 4
         out.append({"category": d.category, "score": float(d.score), "box": box})
     return out
 

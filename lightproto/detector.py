@@ -44,7 +44,7 @@ import cv2
 import numpy as np
 
 from .errors import C_INT_MAX, InputError, ModelError, as_image, as_K, check_range, describe
-from .geometry import apply_intrinsics, box_corners, cell_centers, project_points, transform_points
+from .geometry import box_corners, cell_centers, project_camera_points, project_points, transform_points
 from .matching import CategoryMatches, MatchOptions, match_features
 from .types import F64, Camera, Detection, PoseHypothesis
 
@@ -681,11 +681,10 @@ def _image_box(det: Detection, K: F64, camera: Camera) -> F64:
     clipped to the image when the camera knows its size.
     """
     corners = transform_points(box_corners(det.size_normalized), det.rotation, det.translation_normalized)
-    front = corners[corners[:, 2] > 1e-6]
-    if len(front) == 0:
+    uv, front = project_camera_points(corners, K, min_depth=1e-6)
+    if not front.any():
         return np.zeros(4)
-    uv = apply_intrinsics(front, K)
-    lo, hi = uv.min(axis=0), uv.max(axis=0)
+    lo, hi = uv[front].min(axis=0), uv[front].max(axis=0)
     if camera.width is not None and camera.height is not None:
         top = np.array([camera.width - 0.5, camera.height - 0.5])
         lo, hi = np.clip(lo, -0.5, top), np.clip(hi, -0.5, top)

@@ -8,13 +8,15 @@ coordinates are pixel centres.
 from __future__ import annotations
 
 import numpy as np
-from numpy.typing import ArrayLike
+from numpy.typing import ArrayLike, NDArray
 
-from .errors import InputError, as_K, as_points
+from .errors import InputError, as_K, as_points, check_range
 from .types import F64
 
 __all__ = [
     "transform_points",
+    "project_camera_points",
+    "project_camera_points_jacobian",
     "apply_intrinsics",
     "project_points",
     "unproject_pixels",
@@ -52,14 +54,123 @@ def transform_points(points: ArrayLike, rotation: ArrayLike, translation: ArrayL
     return p @ R.T + t
 
 
+def _as_camera_points(points_cam: ArrayLike) -> F64:
+    """``points_cam`` as a float64 array of shape (..., 3); InputError otherwise (non-finite values pass)."""
+    try:
+        p = np.asarray(points_cam, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise InputError(f"points_cam must be a (..., 3) numeric array, got {type(points_cam).__name__}") from None
+    if p.ndim == 0 or p.shape[-1] != 3:
+        raise InputError(f"points_cam must be (..., 3) float, got shape {p.shape}")
+    return p
+
+
+def project_camera_points(
+    points_cam: ArrayLike, K: ArrayLike, *, min_depth: float = 0.0
+) -> tuple[F64, NDArray[np.bool_]]:
+    """Pinhole projection of camera-frame points to pixels: lightproto's one projection kernel.
+
+    With ``K = [[fx, s, cx], [0, fy, cy], [0, 0, 1]]`` a point ``(X, Y, Z)`` goes to
+    ``u = fx X / Z + s Y / Z + cx`` (the column) and ``v = fy Y / Z + cy`` (the row). The
+    skew ``s`` is modelled (the PnP solvers refuse a nonzero one themselves).
+
+    **Behind the camera.** A point with ``Z <= min_depth`` has no projection: its
+    ``valid`` entry is False and its ``uv`` row is NaN, never the mirrored pixel that
+    dividing by a negative Z gives nor an inf. NaN propagates through anything that
+    forgets the mask (a min, a hull, a distance), where a mirrored pixel would silently
+    look plausible. Callers state their own treatment through the mask: the solvers
+    count such a point as infinitely wrong (error inf), box bounds use only the valid
+    corners, drawing clips segments to a near plane before projecting.
+
+    Non-finite coordinates are not refused: a NaN Z is not valid; a NaN or inf X or Y
+    at a valid Z gives a non-finite pixel with ``valid`` True.
+
+    Args:
+        points_cam: (..., 3) float64 camera-frame points, any leading shape.
+        K: (3, 3) intrinsics or a Camera, full-image pixels.
+        min_depth: the nearest depth that projects, exclusive, in the unit of
+            ``points_cam``; >= 0 (0 = everything strictly in front of the camera).
+
+    Returns:
+        ``(uv, valid)``: (..., 2) float64 pixels (u, v), NaN rows where not valid, and
+        (...,) bool ``Z > min_depth``.
+
+    Raises:
+        InputError: on a bad shape, K or min_depth.
+
+    Example:
+        >>> K = np.array([[500., 0., 320.], [0., 500., 240.], [0., 0., 1.]])
+        >>> uv, valid = project_camera_points([[0.1, -0.2, 2.0], [0.1, -0.2, -2.0]], K)
+        >>> uv
+        array([[345., 190.],
+               [ nan,  nan]])
+        >>> valid
+        array([ True, False])
+    """
+    p = _as_camera_points(points_cam)
+    k = as_K(K)
+    check_range("min_depth", min_depth, 0.0, None)
+    z = p[..., 2]
+    valid = z > min_depth
+    z = np.where(valid, z, np.nan)  # dividing by NaN makes the invalid rows NaN, without a warning
+    uv = np.empty(p.shape[:-1] + (2,))
+    # This order of operations is the one every copy used before; keep it (bit-identical results).
+    uv[..., 0] = k[0, 0] * p[..., 0] / z + k[0, 1] * p[..., 1] / z + k[0, 2]
+    uv[..., 1] = k[1, 1] * p[..., 1] / z + k[1, 2]
+    return uv, valid
+
+
+def project_camera_points_jacobian(points_cam: ArrayLike, K: ArrayLike, *, min_depth: float = 0.0) -> F64:
+    """Derivative of :func:`project_camera_points` with respect to the camera-frame point.
+
+    ``d(u, v) / d(X, Y, Z) = [[fx / Z, s / Z, -(fx X + s Y) / Z^2], [0, fy / Z, -fy Y / Z^2]]``.
+    The chain rule gives any other derivative: for a pose parameter ``a``,
+    ``d(u, v) / da = J @ d(X, Y, Z) / da``.
+
+    Args:
+        points_cam: (..., 3) float64 camera-frame points, any leading shape.
+        K: (3, 3) intrinsics or a Camera, full-image pixels.
+        min_depth: as in :func:`project_camera_points`: the rows of points with
+            ``Z <= min_depth`` are NaN.
+
+    Returns:
+        (..., 2, 3) float64 Jacobians, rows (u, v), columns (X, Y, Z). The array is a view
+        of a component-major (2, 3, ...) buffer, so each ``J[..., i, j]`` is contiguous
+        (what a chain rule over component arrays reads fastest).
+
+    Raises:
+        InputError: on a bad shape, K or min_depth.
+
+    Example:
+        >>> K = np.array([[500., 0., 320.], [0., 500., 240.], [0., 0., 1.]])
+        >>> project_camera_points_jacobian([[0.1, -0.2, 2.0]], K)[0]
+        array([[250. ,   0. , -12.5],
+               [  0. , 250. ,  25. ]])
+    """
+    p = _as_camera_points(points_cam)
+    k = as_K(K)
+    check_range("min_depth", min_depth, 0.0, None)
+    z = p[..., 2]
+    inv_z = 1.0 / np.where(z > min_depth, z, np.nan)
+    x, y = p[..., 0] * inv_z, p[..., 1] * inv_z
+    J = np.empty((2, 3) + p.shape[:-1])
+    J[0, 0] = k[0, 0] * inv_z
+    J[0, 1] = k[0, 1] * inv_z
+    J[0, 2] = -(k[0, 0] * x + k[0, 1] * y) * inv_z
+    J[1, 0] = 0.0 * inv_z  # 0, or NaN where not valid
+    J[1, 1] = k[1, 1] * inv_z
+    J[1, 2] = -k[1, 1] * y * inv_z
+    return np.moveaxis(J, (0, 1), (-2, -1))
+
+
 def apply_intrinsics(points_cam: ArrayLike, K: ArrayLike) -> F64:
-    """Divide camera-frame points by their depth and apply ``K``.
+    """Divide camera-frame points by their depth and apply ``K``: :func:`project_camera_points` without the mask.
 
     Points with Z <= 0 are behind the camera and have no projection: they come back
     as NaN rather than as a mirrored pixel.
 
     Args:
-        points_cam: (N, 3) float64, camera frame.
+        points_cam: (N, 3) float64, camera frame, finite.
         K: (3, 3) intrinsics or a Camera, full-image pixels.
 
     Returns:
@@ -70,19 +181,11 @@ def apply_intrinsics(points_cam: ArrayLike, K: ArrayLike) -> F64:
         >>> apply_intrinsics(np.array([[0.1, -0.2, 2.0]]), K)
         array([[345., 190.]])
     """
-    p = as_points(points_cam, "points_cam", 3)
-    k = as_K(K)
-    z = p[:, 2]
-    front = z > 0
-    out = np.full((p.shape[0], 2), np.nan)
-    zf = z[front]
-    out[front, 0] = k[0, 0] * p[front, 0] / zf + k[0, 1] * p[front, 1] / zf + k[0, 2]
-    out[front, 1] = k[1, 1] * p[front, 1] / zf + k[1, 2]
-    return out
+    return project_camera_points(as_points(points_cam, "points_cam", 3), K)[0]
 
 
 def project_points(points_obj: ArrayLike, rotation: ArrayLike, translation: ArrayLike, K: ArrayLike) -> F64:
-    """Project object-frame points to pixels: ``apply_intrinsics(transform_points(...))``.
+    """Project object-frame points to pixels: ``project_camera_points(transform_points(...))``.
 
     Args:
         points_obj: (N, 3) float64, object frame.
@@ -91,14 +194,14 @@ def project_points(points_obj: ArrayLike, rotation: ArrayLike, translation: Arra
         K: (3, 3) intrinsics or a Camera.
 
     Returns:
-        (N, 2) float64 pixels (u, v); NaN where behind the camera.
+        (N, 2) float64 pixels (u, v); NaN rows where behind the camera (Z <= 0).
 
     Example:
         >>> K = np.array([[500., 0., 320.], [0., 500., 240.], [0., 0., 1.]])
         >>> project_points([[0.1, 0.0, 0.0]], np.eye(3), [0.0, 0.0, 2.0], K)
         array([[345., 240.]])
     """
-    return apply_intrinsics(transform_points(points_obj, rotation, translation), K)
+    return project_camera_points(transform_points(points_obj, rotation, translation), K)[0]
 
 
 def unproject_pixels(pixels: ArrayLike, depth: ArrayLike, K: ArrayLike) -> F64:

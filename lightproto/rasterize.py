@@ -37,7 +37,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .errors import InputError, as_K, check_range, describe
-from .geometry import box_corners
+from .geometry import box_corners, project_camera_points
 from .prototypes import PrototypeBank
 from .types import F64
 
@@ -152,17 +152,6 @@ def _as_per_object(x: ArrayLike | None, name: str, shape: tuple[int, ...], posit
     return a
 
 
-def _project(points_cam: F64, K: F64) -> F64:
-    """(..., 3) camera points -> (..., 2) pixels; NaN where Z <= 0 (as geometry.apply_intrinsics)."""
-    z = points_cam[..., 2]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        x = points_cam[..., 0] / z
-        y = points_cam[..., 1] / z
-    uv = np.stack([K[0, 0] * x + K[0, 1] * y + K[0, 2], K[1, 1] * y + K[1, 2]], axis=-1)
-    uv[z <= 0] = np.nan
-    return uv
-
-
 def _candidate_rects(corners_cam: F64, K: F64, stride: int, height: int, width: int) -> NDArray[np.int64]:
     """Map rows y0..y1 and columns x0..x1 whose rays may hit each box, from its camera-frame corners.
 
@@ -179,9 +168,9 @@ def _candidate_rects(corners_cam: F64, K: F64, stride: int, height: int, width: 
         hull of its corners' projections), the whole map when some are behind; empty
         (y0 > y1) when all are behind or the rectangle misses the map.
     """
-    z = corners_cam[..., 2]
+    pixels, front = project_camera_points(corners_cam, K)
     with np.errstate(invalid="ignore"):
-        cells = (_project(corners_cam, K) - (stride - 1) / 2.0) / stride
+        cells = (pixels - (stride - 1) / 2.0) / stride
         lo = np.floor(cells.min(axis=1))  # (M, 2) x, y; NaN where a corner is behind
         hi = np.ceil(cells.max(axis=1))
     rect = np.stack(
@@ -193,14 +182,14 @@ def _candidate_rects(corners_cam: F64, K: F64, stride: int, height: int, width: 
         ],
         axis=1,
     )
-    some_behind = (z <= 0).any(axis=1)
+    some_behind = ~front.all(axis=1)
     rect[some_behind] = [0, height - 1, 0, width - 1]
     rect = np.nan_to_num(rect, nan=0.0).astype(np.int64)
     rect[:, 0] = np.maximum(rect[:, 0], 0)
     rect[:, 1] = np.minimum(rect[:, 1], height - 1)
     rect[:, 2] = np.maximum(rect[:, 2], 0)
     rect[:, 3] = np.minimum(rect[:, 3], width - 1)
-    empty = (z <= 0).all(axis=1) | (rect[:, 2] > rect[:, 3])
+    empty = ~front.any(axis=1) | (rect[:, 2] > rect[:, 3])
     rect[empty, :2] = [1, 0]
     return rect
 
@@ -292,7 +281,7 @@ def _rasterize(
 
     # Per-vertex projections.
     verts_cam = np.matmul(bank.vertices_padded[cats] * sd[:, None, :], np.swapaxes(R, 1, 2)) + t[:, None, :]
-    vertex_pixels = _project(verts_cam, K)
+    vertex_pixels = project_camera_points(verts_cam, K)[0]  # NaN behind the camera
     vertex_pixels[~bank.valid[cats]] = np.nan
     vertex_cells = (vertex_pixels - (s - 1) / 2.0) / s
 

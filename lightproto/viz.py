@@ -25,7 +25,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .errors import InputError, as_image, as_K, as_points, check_range, check_width_height, describe
-from .geometry import apply_intrinsics, box_corners
+from .geometry import box_corners, project_camera_points
 from .types import F64, Correspondences, Detection
 
 __all__ = [
@@ -152,8 +152,9 @@ def _project_segments(a: F64, b: F64, K: F64, near: float, width: int, height: i
     a3, b3, keep = _clip_near(a, b, near)
     if not keep.any():
         return np.zeros((0, 2, 2))
-    a2 = apply_intrinsics(a3[keep], K)
-    b2 = apply_intrinsics(b3[keep], K)
+    # After the clip every endpoint has Z >= near > 0, so every one projects (valid).
+    a2 = project_camera_points(a3[keep], K)[0]
+    b2 = project_camera_points(b3[keep], K)[0]
     lo = np.array([-margin, -margin])
     hi = np.array([width - 1 + margin, height - 1 + margin])
     a2, b2, inside = _clip_rect(a2, b2, lo, hi)

@@ -66,6 +66,7 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from ..errors import InputError, check_range
+from ..geometry import project_camera_points
 from ..types import F64, PoseHypothesis
 from ._options import C_INT_MAX, Interval, validate_options
 from .pose import PoseSolver, UsacSolver, _check_pair, _errors, _lm, _solver_K, _spread_ok, one_blas_thread
@@ -403,11 +404,9 @@ def _inside_convex(points: F64, corners: F64) -> NDArray[np.bool_]:
 
 def _box_silhouette_fraction(p2: F64, corners3d: F64, K: F64, R: F64, t: F64) -> float:
     """Share of pixels inside the projected box of a model (0 if the box reaches behind the camera)."""
-    pc = corners3d @ R.T + t
-    if np.any(pc[:, 2] <= 0):
+    uv, front = project_camera_points(corners3d @ R.T + t, K)
+    if not front.all():
         return 0.0
-    uv = pc[:, :2] / pc[:, 2:] * [K[0, 0], K[1, 1]] + K[:2, 2]
-    uv[:, 0] += K[0, 1] * pc[:, 1] / pc[:, 2]
     return float(_inside_convex(p2, uv).mean())
 
 

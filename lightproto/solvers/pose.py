@@ -32,6 +32,7 @@ from threadpoolctl import threadpool_limits
 
 from .._scoped import SharedSetting
 from ..errors import InputError, as_K, as_points, as_rotation
+from ..geometry import project_camera_points
 from ..types import F64, PoseHypothesis
 from ._options import Interval, validate_options
 
@@ -190,18 +191,10 @@ class ColmapOptions:
 # ----------------------------------------------------------------------------- helpers
 
 
-def _project(points3d: F64, K: F64, R: F64, t: F64) -> tuple[F64, NDArray[np.bool_]]:
-    pc = np.einsum("nj,ij->ni", points3d, R) + t  # not BLAS: no thread start-up on a busy machine
-    front = pc[:, 2] > 0
-    z = np.where(front, pc[:, 2], 1.0)  # rows behind the camera are masked, not divided
-    uv = np.empty((len(pc), 2))
-    uv[:, 0] = K[0, 0] * pc[:, 0] / z + K[0, 1] * pc[:, 1] / z + K[0, 2]
-    uv[:, 1] = K[1, 1] * pc[:, 1] / z + K[1, 2]
-    return uv, front
-
-
 def _errors(points2d: F64, points3d: F64, K: F64, R: F64, t: F64) -> F64:
-    uv, front = _project(points3d, K, R, t)
+    """(N,) reprojection errors in px; inf for a point at or behind the camera (Z <= 0): never an inlier."""
+    pc = np.einsum("nj,ij->ni", points3d, R) + t  # not BLAS: no thread start-up on a busy machine
+    uv, front = project_camera_points(pc, K)
     err = np.hypot(uv[:, 0] - points2d[:, 0], uv[:, 1] - points2d[:, 1])
     err[~front] = np.inf
     return err

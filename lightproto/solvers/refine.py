@@ -40,6 +40,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ..errors import InputError, as_rotation
+from ..geometry import project_camera_points, project_camera_points_jacobian
 from ..types import F64
 from ._options import Interval, validate_options
 from .pose import _check_pair, _errors, _solver_K, one_blas_thread
@@ -122,13 +123,6 @@ class Refined9D:
     def num_inliers(self) -> int:
         """Number of inlier points."""
         return int(np.count_nonzero(self.inliers))
-
-
-def _project(pc: F64, K: F64) -> F64:
-    """(..., 2) pixels of (..., 3) camera points (Z > 0 where called)."""
-    z = pc[..., 2]
-    u = (K[0, 0] * pc[..., 0] + K[0, 1] * pc[..., 1]) / z + K[0, 2]
-    return np.stack([u, K[1, 1] * pc[..., 1] / z + K[1, 2]], axis=-1)
 
 
 def _skew_rows(p: F64) -> F64:
@@ -225,7 +219,7 @@ def _residuals(batch: _Batch, K: F64, pc: F64, a: F64) -> F64:
     """(M, 2n + 3) residuals: the u of every point, then the v, then the three prior terms; padding is 0."""
     M, n = batch.q.shape[:2]
     r = np.empty((M, 2 * n + 3))
-    uv = _project(pc, K) - batch.q
+    uv = project_camera_points(pc, K)[0] - batch.q  # NaN behind the camera: such a trial step is rejected
     r[:, :n], r[:, n : 2 * n] = uv[..., 0], uv[..., 1]
     r[:, : 2 * n] *= batch.weight
     r[:, 2 * n :] = batch.prior[:, None] * (a @ _ASPECT_BASIS.T)
@@ -236,20 +230,38 @@ def _jacobian(batch: _Batch, K: F64, pc: F64, derivatives: list[_Derivative]) ->
     """(M, p, 2n + 3) transposed Jacobian of the point residuals; the prior columns are left 0.
 
     Row j is the pixel derivative of the camera-frame derivative ``derivatives[j]``,
-    ``d(u, v) = P d(pc)`` with ``P`` the (2, 3) Jacobian of the pinhole projection.
-    Component-major (M, n) arrays keep every operation contiguous.
+    ``d(u, v) = P d(pc)`` with ``P`` the (2, 3) Jacobian of the pinhole projection
+    (:func:`~lightproto.geometry.project_camera_points_jacobian`). Component-major (M, n)
+    arrays keep every operation contiguous.
     """
     M, n = batch.q.shape[:2]
-    iz = 1.0 / pc[..., 2]
-    x, y = pc[..., 0] * iz, pc[..., 1] * iz
-    fx, s, fy = K[0, 0], K[0, 1], K[1, 1]
+    P = project_camera_points_jacobian(pc, K)  # (M, n, 2, 3); each P[..., i, j] is a contiguous (M, n) view
+    rows = [(P[..., i, 0], P[..., i, 1], P[..., i, 2]) for i in range(2)]
     JT = np.zeros((M, len(derivatives), 2 * n + 3))
-    for j, (dX, dY, dZ) in enumerate(derivatives):
-        ey = (dY - y * dZ) * iz
-        JT[:, j, :n] = fx * (dX - x * dZ) * iz + s * ey
-        JT[:, j, n : 2 * n] = fy * ey
+    for j, d in enumerate(derivatives):
+        JT[:, j, :n] = _chain(rows[0], d)
+        JT[:, j, n : 2 * n] = _chain(rows[1], d)
     JT[:, :, : 2 * n] *= batch.weight[:, None, :]
     return JT
+
+
+def _chain(P_row: tuple[F64, F64, F64], d: _Derivative) -> F64 | float:
+    """``sum_k P_row[k] * d[k]``: one pixel coordinate's derivative by the chain rule.
+
+    Constant components of ``d`` (the 0.0 and 1.0 of the translation and rotation
+    derivatives) cost no array operation; skipping ``P * 0.0`` and ``P * 1.0`` changes no
+    bit where ``P`` is finite.
+    """
+    out: F64 | float = 0.0
+    for Pk, dk in zip(P_row, d, strict=True):
+        if isinstance(dk, float):
+            if dk == 0.0:
+                continue
+            term = Pk if dk == 1.0 else Pk * dk
+        else:
+            term = Pk * dk
+        out = term if isinstance(out, float) else out + term
+    return out
 
 
 def _aspect_derivatives(R: F64, vd: F64) -> list[_Derivative]:

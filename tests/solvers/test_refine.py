@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from lightproto.errors import InputError
-from lightproto.geometry import rotation_angle_deg
+from lightproto.geometry import project_camera_points, rotation_angle_deg
 from lightproto.solvers import Refined9D, RefineOptions, get_solver, refine_9d, refine_9d_many
 from lightproto.solvers.refine import (
     _ASPECT_BASIS,
@@ -14,7 +14,6 @@ from lightproto.solvers.refine import (
     _Batch,
     _levenberg_marquardt,
     _pose_stage,
-    _project,
     _robust,
     _rotate,
     _so3_exp,
@@ -114,7 +113,7 @@ def test_stage_jacobians_match_finite_differences():
     t = np.array([[0.1, -0.2, 3.0], [0.0, 0.3, 2.5]])
     a = rng.normal(scale=0.1, size=(2, 2))
     pc = _rotate(R, v * np.exp(a @ _ASPECT_BASIS.T)[:, None, :]) + t[:, None, :]
-    q = _project(pc, K) + rng.normal(size=(2, 5, 2))
+    q = project_camera_points(pc, K)[0] + rng.normal(size=(2, 5, 2))
     batch = _Batch(q, v, np.ones((2, 10)), np.array([3.0, 5.0]))
     idx = np.arange(2)
     h = 1e-6

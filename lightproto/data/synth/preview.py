@@ -12,7 +12,7 @@ from numpy.typing import NDArray
 
 from ..._io import atomic_path
 from ...errors import DataError, InputError, check_range
-from ...geometry import box_corners
+from ...geometry import box_corners, project_camera_points
 from .config import SynthConfig
 from .generator import BACKGROUND_ID, SynthScene, render_scene
 
@@ -58,9 +58,9 @@ def _draw_boxes(image: NDArray[np.uint8], scene: SynthScene) -> NDArray[np.uint8
     K = scene.camera.K
     for inst in scene.targets:
         pts = box_corners(inst.size * inst.scale) @ inst.rotation.T + inst.translation
-        if np.any(pts[:, 2] <= 0):
+        uv, front = project_camera_points(pts, K)
+        if not front.all():  # a box reaching behind the camera is not drawn
             continue
-        uv = (pts @ K.T)[:, :2] / pts[:, 2:3]
         h = (inst.instance_id * 0.618033988749895) % 1.0
         col = cv2.cvtColor(np.array([[[int(h * 180), 220, 255]]], np.uint8), cv2.COLOR_HSV2RGB)[0, 0]
         q = np.rint(uv * 4).astype(np.int64)

@@ -24,6 +24,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ...errors import InputError
+from ...geometry import project_camera_points
 from ...types import F64
 from .appearance import Material, sample_texture
 from .raster import rasterize
@@ -355,10 +356,9 @@ def _shadow_maps(layout: SceneLayout, h_out: int, w_out: int, H: int, W: int) ->
         for pts, mask, sig_m in ((shadow, cast, layout.light.softness), (foot, contact, 0.01)):
             if len(pts) < 3:
                 continue
-            pc = pts @ R.T + t
-            if np.any(pc[:, 2] <= 0.01):
+            uv, front = project_camera_points(pts @ R.T + t, cam.K, min_depth=0.01)
+            if not front.all():
                 continue
-            uv = np.stack([cam.fx * pc[:, 0] / pc[:, 2] + cam.cx, cam.fy * pc[:, 1] / pc[:, 2] + cam.cy], axis=1)
             uv = np.clip((uv + 0.5) / s - 0.5, -4 * w, 4 * w)
             hull = cv2.convexHull(np.rint(uv * 16).astype(np.int32))
             layer = np.zeros((h, w), np.uint8)
