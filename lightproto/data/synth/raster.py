@@ -23,6 +23,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ...errors import InputError, as_K, as_points, check_range, describe
+from ...geometry import project_camera_points
 from ...types import F64
 
 __all__ = ["Fragments", "rasterize", "face_normals"]
@@ -146,19 +147,15 @@ def rasterize(
     H, W = int(height), int(width)
     F = F.astype(np.int64)
 
+    uv, front = project_camera_points(P, k, min_depth=near)  # each vertex once
     a, b, c = P[F[:, 0]], P[F[:, 1]], P[F[:, 2]]
-    keep = (a[:, 2] > near) & (b[:, 2] > near) & (c[:, 2] > near)
+    keep = front[F].all(axis=1)
     if cull_backfaces:
         n = np.cross(b - a, c - a)
         keep &= np.einsum("ij,ij->i", n, a) < 0.0
     ids = np.flatnonzero(keep)
-    a, b, c = a[ids], b[ids], c[ids]
-    fx, fy, cx, cy, skew = k[0, 0], k[1, 1], k[0, 2], k[1, 2], k[0, 1]
-    z = np.stack([a[:, 2], b[:, 2], c[:, 2]], axis=1)  # (T, 3)
-    xs = np.stack([a[:, 0], b[:, 0], c[:, 0]], axis=1) / z
-    ys = np.stack([a[:, 1], b[:, 1], c[:, 1]], axis=1) / z
-    u = fx * xs + skew * ys + cx
-    v = fy * ys + cy
+    z = P[F[ids], 2]  # (T, 3)
+    u, v = uv[F[ids], 0], uv[F[ids], 1]
 
     x0 = np.maximum(np.ceil(u.min(axis=1)), 0).astype(np.int64)
     x1 = np.minimum(np.floor(u.max(axis=1)), W - 1).astype(np.int64)
