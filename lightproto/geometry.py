@@ -3,6 +3,11 @@
 No state, no I/O, no torch. Conventions (shared/DESIGN.md): ``X_cam = R @ X_obj + t``;
 pixel ``u = fx X / Z + cx`` is the column, ``v = fy Y / Z + cy`` the row; integer pixel
 coordinates are pixel centres.
+
+Every projection in lightproto goes through one kernel, :func:`project_camera_points`
+(with its derivative :func:`project_camera_points_jacobian` beside it), and so follows
+one rule behind the camera: a point with ``Z <= min_depth`` is not valid and projects
+to NaN.
 """
 
 from __future__ import annotations

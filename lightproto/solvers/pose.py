@@ -372,8 +372,9 @@ def polish_pose(
 
     Example:
         >>> K = np.array([[500., 0., 320.], [0., 500., 240.], [0., 0., 1.]])
+        >>> from lightproto.geometry import project_points
         >>> X = np.random.default_rng(0).uniform(-0.5, 0.5, (50, 3))
-        >>> uv = X[:, :2] / (X[:, 2:] + 3.0) * 500.0 + [320.0, 240.0]
+        >>> uv = project_points(X, np.eye(3), [0.0, 0.0, 3.0], K)
         >>> hyp = polish_pose(uv, X, K, np.eye(3), [0.01, 0.0, 3.02])
         >>> np.round(hyp.translation, 6) + 0.0, hyp.num_inliers
         (array([0., 0., 3.]), 50)
