@@ -115,6 +115,11 @@ def project_camera_points(
     p = _as_camera_points(points_cam)
     k = as_K(K)
     check_range("min_depth", min_depth, 0.0, None)
+    return _project_camera_points(p, k, float(min_depth))
+
+
+def _project_camera_points(p: F64, k: F64, min_depth: float = 0.0) -> tuple[F64, NDArray[np.bool_]]:
+    """:func:`project_camera_points` on validated arrays, for the solvers' inner loops (no checks)."""
     z = p[..., 2]
     valid = z > min_depth
     z = np.where(valid, z, np.nan)  # dividing by NaN makes the invalid rows NaN, without a warning
@@ -155,6 +160,11 @@ def project_camera_points_jacobian(points_cam: ArrayLike, K: ArrayLike, *, min_d
     p = _as_camera_points(points_cam)
     k = as_K(K)
     check_range("min_depth", min_depth, 0.0, None)
+    return _project_camera_points_jacobian(p, k, float(min_depth))
+
+
+def _project_camera_points_jacobian(p: F64, k: F64, min_depth: float = 0.0) -> F64:
+    """:func:`project_camera_points_jacobian` on validated arrays, for the solvers' inner loops (no checks)."""
     z = p[..., 2]
     inv_z = 1.0 / np.where(z > min_depth, z, np.nan)
     x, y = p[..., 0] * inv_z, p[..., 1] * inv_z

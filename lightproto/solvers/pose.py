@@ -32,7 +32,7 @@ from threadpoolctl import threadpool_limits
 
 from .._scoped import SharedSetting
 from ..errors import InputError, as_K, as_points, as_rotation
-from ..geometry import project_camera_points
+from ..geometry import _project_camera_points
 from ..types import F64, PoseHypothesis
 from ._options import Interval, validate_options
 
@@ -194,7 +194,7 @@ class ColmapOptions:
 def _errors(points2d: F64, points3d: F64, K: F64, R: F64, t: F64) -> F64:
     """(N,) reprojection errors in px; inf for a point at or behind the camera (Z <= 0): never an inlier."""
     pc = np.einsum("nj,ij->ni", points3d, R) + t  # not BLAS: no thread start-up on a busy machine
-    uv, front = project_camera_points(pc, K)
+    uv, front = _project_camera_points(pc, K)  # K validated by the callers
     err = np.hypot(uv[:, 0] - points2d[:, 0], uv[:, 1] - points2d[:, 1])
     err[~front] = np.inf
     return err

@@ -40,7 +40,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ..errors import InputError, as_rotation
-from ..geometry import project_camera_points, project_camera_points_jacobian
+from ..geometry import _project_camera_points, _project_camera_points_jacobian
 from ..types import F64
 from ._options import Interval, validate_options
 from .pose import _check_pair, _errors, _solver_K, one_blas_thread
@@ -219,7 +219,7 @@ def _residuals(batch: _Batch, K: F64, pc: F64, a: F64) -> F64:
     """(M, 2n + 3) residuals: the u of every point, then the v, then the three prior terms; padding is 0."""
     M, n = batch.q.shape[:2]
     r = np.empty((M, 2 * n + 3))
-    uv = project_camera_points(pc, K)[0] - batch.q  # NaN behind the camera: such a trial step is rejected
+    uv = _project_camera_points(pc, K)[0] - batch.q  # NaN behind the camera: such a trial step is rejected
     r[:, :n], r[:, n : 2 * n] = uv[..., 0], uv[..., 1]
     r[:, : 2 * n] *= batch.weight
     r[:, 2 * n :] = batch.prior[:, None] * (a @ _ASPECT_BASIS.T)
@@ -235,7 +235,7 @@ def _jacobian(batch: _Batch, K: F64, pc: F64, derivatives: list[_Derivative]) ->
     arrays keep every operation contiguous.
     """
     M, n = batch.q.shape[:2]
-    P = project_camera_points_jacobian(pc, K)  # (M, n, 2, 3); each P[..., i, j] is a contiguous (M, n) view
+    P = _project_camera_points_jacobian(pc, K)  # (M, n, 2, 3); each P[..., i, j] is a contiguous (M, n) view
     rows = [(P[..., i, 0], P[..., i, 1], P[..., i, 2]) for i in range(2)]
     JT = np.zeros((M, len(derivatives), 2 * n + 3))
     for j, d in enumerate(derivatives):
