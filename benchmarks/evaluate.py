@@ -17,6 +17,7 @@ import time
 import numpy as np
 
 from lightproto.metrics import PROTOCOLS, dense_thresholds, evaluate
+from lightproto.testing.poses import random_axis_angle_rotation, similarity_matrix
 from lightproto.types import CATEGORIES
 
 # canonical extents with unit norm, roughly the NOCS categories' proportions
@@ -29,21 +30,6 @@ _SIZES = {
     "mug": (0.62, 0.50, 0.60),
 }
 _SCALES = {"bottle": 0.25, "bowl": 0.20, "camera": 0.20, "can": 0.15, "laptop": 0.40, "mug": 0.15}
-
-
-def _rotation(rng: np.random.Generator, max_deg: float) -> np.ndarray:
-    axis = rng.normal(size=3)
-    axis /= np.linalg.norm(axis)
-    a = math.radians(rng.uniform(0.0, max_deg))
-    k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
-    return np.eye(3) + math.sin(a) * k + (1 - math.cos(a)) * (k @ k)
-
-
-def _rt(R: np.ndarray, s: float, t: np.ndarray) -> np.ndarray:
-    out = np.eye(4)
-    out[:3, :3] = s * R
-    out[:3, 3] = t
-    return out
 
 
 def synthetic_records(num_images: int, seed: int) -> list[dict[str, np.ndarray]]:
@@ -61,20 +47,20 @@ def synthetic_records(num_images: int, seed: int) -> list[dict[str, np.ndarray]]
         p_cls, p_rt, p_size, p_score = [], [], [], []
         for c in g_cls:
             name = CATEGORIES[c - 1]
-            R = _rotation(rng, 180.0)
+            R = random_axis_angle_rotation(rng, 180.0)
             s = _SCALES[name] * rng.uniform(0.8, 1.2)
             t = np.array([rng.uniform(-0.3, 0.3), rng.uniform(-0.2, 0.2), rng.uniform(0.6, 1.4)])
             size = np.array(_SIZES[name])
-            g_rt.append(_rt(R, s, t))
+            g_rt.append(similarity_matrix(R, s, t))
             g_size.append(size)
             hv.append(int(name != "mug" or rng.random() > 0.4))
             if rng.random() < 0.9:  # detected, with pose noise
-                Rp = _rotation(rng, 15.0) @ R
+                Rp = random_axis_angle_rotation(rng, 15.0) @ R
                 sp = s * math.exp(rng.normal(0.0, 0.1))
                 # monocular ambiguity: most methods get t and s wrong by the same factor
                 tp = (t * (sp / s) if rng.random() < 0.7 else t) + rng.normal(0.0, 0.02, size=3)
                 p_cls.append(c)
-                p_rt.append(_rt(Rp, sp, tp))
+                p_rt.append(similarity_matrix(Rp, sp, tp))
                 p_size.append(size * np.exp(rng.normal(0.0, 0.05, size=3)))
                 p_score.append(rng.uniform(0.3, 1.0))
         for _ in range(rng.poisson(0.6)):  # false positives: a duplicate, a wrong class or a random box
@@ -85,7 +71,11 @@ def synthetic_records(num_images: int, seed: int) -> list[dict[str, np.ndarray]]
                 rt[:3, 3] += rng.normal(0.0, 0.03, size=3)
                 c = p_cls[k] if rng.random() < 0.5 else c
             else:
-                rt = _rt(_rotation(rng, 180.0), 0.2, np.array([rng.uniform(-0.4, 0.4), 0.0, rng.uniform(0.6, 1.5)]))
+                rt = similarity_matrix(
+                    random_axis_angle_rotation(rng, 180.0),
+                    0.2,
+                    np.array([rng.uniform(-0.4, 0.4), 0.0, rng.uniform(0.6, 1.5)]),
+                )
             p_cls.append(c)
             p_rt.append(rt)
             p_size.append(np.array(_SIZES[CATEGORIES[c - 1]]))

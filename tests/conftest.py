@@ -13,16 +13,8 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 @pytest.fixture(scope="session")
 def model_path(tmp_path_factory):
     """A small untrained ``conv`` tiny model file (96 x 128 input, 300 vertices), seeded."""
-    import torch
+    from lightproto.testing.models import write_tiny_model
 
-    from lightproto.features import build_backend
-    from lightproto.modelfile import save_model_file
-    from lightproto.prototypes import PrototypeBank
-    from lightproto.training import TrainConfig, build_model_file
-
-    torch.manual_seed(0)
-    backend = build_backend("conv", {"preset": "tiny", "input_size": [96, 128]})
-    bank = PrototypeBank.default(feature_dim=backend.feature_dim, n_vertices=300)
-    path = tmp_path_factory.mktemp("tiny_model") / "m.pt"
-    save_model_file(path, build_model_file(backend, bank, TrainConfig(data=("unused",)), {}))
-    return path
+    return write_tiny_model(
+        tmp_path_factory.mktemp("tiny_model") / "m.pt", input_size=(96, 128), n_vertices=300, seed=0
+    )

@@ -6,11 +6,12 @@ import json
 
 import numpy as np
 import pytest
-from cuboid_scenes import CAM, write_cuboid_scene
 
 from lightproto.cli import main
+from lightproto.data.nocs import REAL275_CAMERA as CAM
 from lightproto.imageio import write_image
 from lightproto.prototypes import PrototypeBank
+from lightproto.testing.datasets import write_cuboid_dataset, write_cuboid_sample
 
 
 def test_detect_writes_json_and_overlays_and_reports_bad_files(model_path, tmp_path, capsys):
@@ -67,12 +68,7 @@ def test_detect_camera_argument_and_errors(model_path, tmp_path, capsys):
 def test_evaluate_data_oracle_prints_tables_and_writes_results(model_path, tmp_path, capsys):
     root = tmp_path / "ds"
     bank = PrototypeBank.default(feature_dim=8, n_vertices=300)
-    rng = np.random.default_rng(5)
-    for i in range(2):
-        write_cuboid_scene(root / f"{i:04d}", bank, rng)
-    from lightproto.data.nocs import write_camera_file
-
-    write_camera_file(root, CAM)
+    write_cuboid_dataset(root, bank, 2, seed=5, camera=CAM)
     code = main(["evaluate", "--data", str(root), "--model", str(model_path), "--oracle", "--format", "json",
                  "--write-results", str(tmp_path / "res")])
     assert code == 0
@@ -89,7 +85,7 @@ def test_evaluate_data_oracle_prints_tables_and_writes_results(model_path, tmp_p
 def test_evaluate_corruption_needs_the_robustness_extra_or_runs(model_path, tmp_path, capsys):
     root = tmp_path / "ds"
     bank = PrototypeBank.default(feature_dim=8, n_vertices=300)
-    write_cuboid_scene(root / "0000", bank, np.random.default_rng(1))
+    write_cuboid_sample(root / "0000", bank, np.random.default_rng(1))
     args = ["evaluate", "--data", str(root), "--model", str(model_path), "--corruption", "jpeg_compression"]
     try:
         import imagecorruptions  # noqa: F401
@@ -142,7 +138,7 @@ def test_calibrate_writes_a_model_with_the_chosen_threshold(model_path, tmp_path
 
     root = tmp_path / "val"
     bank = PrototypeBank.default(feature_dim=8, n_vertices=300)
-    write_cuboid_scene(root / "0000", bank, np.random.default_rng(1))
+    write_cuboid_sample(root / "0000", bank, np.random.default_rng(1))
     write_camera_file(root, CAM)
     out = tmp_path / "calibrated.pt"
     code = main(["calibrate", "--model", str(model_path), "--data", str(tmp_path), "--split", "val", "--images", "1",

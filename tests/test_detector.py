@@ -8,11 +8,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import torch
-from cuboid_scenes import CAM, write_cuboid_scene
 
 from lightproto import Camera, Detection, InputError, ModelError
 from lightproto.data import NOCSDataset
+from lightproto.data.nocs import REAL275_CAMERA as CAM
 from lightproto.detector import Detector, DetectorOptions, resolve_camera
 from lightproto.evaluation import detections_to_record, oracle_matches, predict_records
 from lightproto.features import build_backend
@@ -20,6 +19,8 @@ from lightproto.geometry import rotation_angle_deg, symmetric_rotation_angle_deg
 from lightproto.metrics import evaluate
 from lightproto.modelfile import save_model_file
 from lightproto.prototypes import PrototypeBank
+from lightproto.testing.datasets import write_cuboid_dataset
+from lightproto.testing.models import write_tiny_model
 from lightproto.training import TrainConfig, build_model_file
 
 EXAMPLE_IMAGE = Path(__file__).resolve().parents[1] / "examples/data/synthnocs/demo/00000/0003_color.png"
@@ -28,30 +29,21 @@ EXAMPLE_CAMERA = Camera(591.0125, 590.16775, 322.525, 244.11084)
 
 @pytest.fixture(scope="module")
 def tiny_model(tmp_path_factory):
-    torch.manual_seed(0)
-    backend = build_backend("conv", {"preset": "tiny", "input_size": [128, 160]})
-    bank = PrototypeBank.default(feature_dim=backend.feature_dim, n_vertices=300)
     path = tmp_path_factory.mktemp("model") / "tiny.pt"
-    save_model_file(path, build_model_file(backend, bank, TrainConfig(data=("unused",)), {"note": "untrained"}))
-    return path
+    return write_tiny_model(path, input_size=(128, 160), n_vertices=300, seed=0, meta={"note": "untrained"})
 
 
 @pytest.fixture(scope="module")
 def oracle_model(tmp_path_factory):
     """An (untrained) model whose backend runs at 480x640, stride 4: oracle runs use its 120x160 cell grid."""
-    backend = build_backend("conv", {"preset": "tiny", "input_size": [480, 640]})
-    bank = PrototypeBank.default(feature_dim=backend.feature_dim, n_vertices=300)
-    path = tmp_path_factory.mktemp("oracle_model") / "full.pt"
-    save_model_file(path, build_model_file(backend, bank, TrainConfig(data=("unused",)), {}))
-    return path
+    return write_tiny_model(tmp_path_factory.mktemp("oracle_model") / "full.pt", input_size=(480, 640), n_vertices=300)
 
 
 @pytest.fixture(scope="module")
 def cuboid_dataset(tmp_path_factory, tiny_model):
     root = tmp_path_factory.mktemp("scenes")
     bank = Detector.load(tiny_model).bank
-    rng = np.random.default_rng(0)
-    truth = [write_cuboid_scene(root / f"{i:04d}", bank, rng) for i in range(3)]
+    truth = write_cuboid_dataset(root, bank, 3, seed=0, write_camera=False)
     return root, truth
 
 

@@ -18,21 +18,9 @@ from lightproto.geometry import (
     transform_points,
     unproject_pixels,
 )
+from lightproto.testing.poses import random_rotation
 
 K = np.array([[500.0, 0.0, 320.0], [0.0, 500.0, 240.0], [0.0, 0.0, 1.0]])
-
-
-def _random_rotation(rng: np.random.Generator) -> np.ndarray:
-    q = rng.normal(size=4)
-    q /= np.linalg.norm(q)
-    w, x, y, z = q
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-        ]
-    )
 
 
 def test_convention_u_is_column():
@@ -51,7 +39,7 @@ def test_apply_intrinsics_behind_camera_is_nan():
 def test_project_unproject_round_trip():
     rng = np.random.default_rng(0)
     pts = rng.uniform(-0.5, 0.5, size=(50, 3))
-    R, t = _random_rotation(rng), np.array([0.1, -0.05, 3.0])
+    R, t = random_rotation(rng), np.array([0.1, -0.05, 3.0])
     cam = transform_points(pts, R, t)
     uv = project_points(pts, R, t, K)
     back = unproject_pixels(uv, cam[:, 2], K)
@@ -84,7 +72,7 @@ def test_box_corners_nocs_order():
 def test_rotation_angles():
     rng = np.random.default_rng(1)
     for _ in range(20):
-        R = _random_rotation(rng)
+        R = random_rotation(rng)
         a = rng.uniform(0, np.pi)
         assert rotation_angle_deg(R, R @ rotation_about_y(a)) == pytest.approx(np.degrees(a), abs=1e-6)
         assert symmetric_rotation_angle_deg(R, R @ rotation_about_y(a)) == pytest.approx(0.0, abs=1e-5)
@@ -93,7 +81,7 @@ def test_rotation_angles():
 def test_align_rotation_y_removes_yaw_keeps_axis():
     rng = np.random.default_rng(2)
     for _ in range(20):
-        R = _random_rotation(rng)
+        R = random_rotation(rng)
         A = align_rotation_y(R)
         np.testing.assert_allclose(A[:, 1], R[:, 1], atol=1e-12)
         np.testing.assert_allclose(A @ A.T, np.eye(3), atol=1e-12)
@@ -104,7 +92,7 @@ def test_align_rotation_y_removes_yaw_keeps_axis():
 
 def test_orthonormalize_is_rotation():
     rng = np.random.default_rng(3)
-    M = _random_rotation(rng) + 0.01 * rng.normal(size=(3, 3))
+    M = random_rotation(rng) + 0.01 * rng.normal(size=(3, 3))
     R = orthonormalize(M)
     np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-12)
     assert np.linalg.det(R) == pytest.approx(1.0)

@@ -29,6 +29,7 @@ from lightproto import Camera, InputError, ModelError
 from lightproto._io import atomic_write_text, is_temporary, remove_stale_temporaries
 from lightproto.cli import main
 from lightproto.data import read_sample
+from lightproto.data.nocs import REAL275_CAMERA
 from lightproto.data.results import read_results
 from lightproto.data.safe_pickle import safe_loads
 from lightproto.detector import CELL_CACHE_SIZE, MAX_THREADS, Detector, DetectorOptions
@@ -38,6 +39,7 @@ from lightproto.modelfile import load_model_file
 from lightproto.prototypes import PrototypeBank
 from lightproto.solvers import ColmapOptions, UsacOptions, UsacSolver, extract_instances, refine_9d
 from lightproto.testing import SceneOptions, make_scene
+from lightproto.testing.datasets import write_cuboid_dataset
 
 REPO = Path(__file__).resolve().parents[1]
 K_SKEW = np.array([[500.0, 30.0, 320.0], [0.0, 500.0, 240.0], [0.0, 0.0, 1.0]])
@@ -315,16 +317,9 @@ def test_5_jpeg_header_and_the_limit_is_configurable(tmp_path, monkeypatch):
 
 @pytest.fixture
 def sample_prefix(tmp_path):
-    from cuboid_scenes import CAM, write_cuboid_scene
-
-    from lightproto.data.nocs import write_camera_file
-
     bank = PrototypeBank.default(feature_dim=8, n_vertices=300)
-    prefix = tmp_path / "ds" / "0000"
-    cam = CAM.resized(160, 120)
-    write_cuboid_scene(prefix, bank, np.random.default_rng(0), n_objects=2, image_size=(120, 160), camera=cam)
-    write_camera_file(prefix.parent, cam)
-    return prefix
+    write_cuboid_dataset(tmp_path / "ds", bank, 1, seed=0, n_objects=2, camera=REAL275_CAMERA.resized(160, 120))
+    return tmp_path / "ds" / "0000"
 
 
 def test_5_coord_png_bomb_in_a_dataset_is_a_data_error(sample_prefix):

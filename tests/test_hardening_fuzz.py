@@ -27,12 +27,10 @@ from lightproto import Camera, InputError, ModelError
 from lightproto.data.safe_pickle import MAX_DEPTH, safe_loads
 from lightproto.detector import Detector, DetectorOptions
 from lightproto.errors import DataError
-from lightproto.features import build_backend
 from lightproto.imageio import camera_from_exif, read_exif, read_image, write_image
-from lightproto.modelfile import load_model_file, save_model_file
-from lightproto.prototypes import PrototypeBank
+from lightproto.modelfile import load_model_file
 from lightproto.solvers import extract_instances, refine_9d
-from lightproto.training import TrainConfig, build_model_file
+from lightproto.testing.models import write_tiny_model
 
 
 def fuzz(n: int) -> settings:
@@ -182,11 +180,7 @@ def test_exif_reader_on_fuzzed_tiff_structures(encoded, order, ifd_offset, entri
 
 @pytest.fixture(scope="module")
 def model_payload():
-    torch.manual_seed(0)
-    backend = build_backend("conv", {"preset": "tiny", "input_size": [64, 80]})
-    bank = PrototypeBank.default(feature_dim=backend.feature_dim, n_vertices=120)
-    path = TMP / "model.pt"
-    save_model_file(path, build_model_file(backend, bank, TrainConfig(data=("unused",)), {}))
+    path = write_tiny_model(TMP / "model.pt", input_size=(64, 80), n_vertices=120, seed=0)
     return path.read_bytes()
 
 

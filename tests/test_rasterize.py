@@ -9,19 +9,8 @@ from lightproto.errors import InputError
 from lightproto.geometry import intrinsics_for_stride, project_points
 from lightproto.prototypes import PrototypeBank
 from lightproto.rasterize import OCCLUSION_RULES, Rasterization, rasterize
+from lightproto.testing.poses import random_rotation
 from lightproto.types import Camera
-
-
-def _random_rotation(rng: np.random.Generator) -> np.ndarray:
-    q = rng.normal(size=4)
-    w, x, y, z = q / np.linalg.norm(q)
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-        ]
-    )
 
 
 @pytest.fixture(scope="module")
@@ -126,7 +115,7 @@ def _brute_force(bank, cats, R, t, K, h, w, stride, sd, occlusion):
 def _scene(bank, seed, m, depth=(2.2, 3.2), spread=0.35):
     rng = np.random.default_rng(seed)
     cats = rng.integers(0, bank.num_categories, m)
-    R = np.stack([_random_rotation(rng) for _ in range(m)])
+    R = np.stack([random_rotation(rng) for _ in range(m)])
     t = np.column_stack([rng.uniform(-spread, spread, (m, 2)), rng.uniform(*depth, m)])
     scales = rng.uniform(0.9, 1.4, m)
     deform = rng.uniform(0.8, 1.25, (m, 3))
@@ -176,7 +165,7 @@ def test_rasterize_matches_brute_force_stride2_skewed_K_default_bank(occlusion):
 def test_rasterize_matches_brute_force_object_through_image_plane(bank, seed, t, scale, min_fg):
     # The box straddles the plane Z = 0 beside the camera: only its part in front is seen, and
     # rays must not hit it backwards (negative ray parameter).
-    R = _random_rotation(np.random.default_rng(seed))[None]
+    R = random_rotation(np.random.default_rng(seed))[None]
     K_wide = np.array([[8.0, 0.0, 7.5], [0.0, 8.0, 7.5], [0.0, 0.0, 1.0]])
     s = np.array([scale])
     t = np.array([t])

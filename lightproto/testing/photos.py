@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import os
 import struct
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -19,7 +20,7 @@ from numpy.typing import NDArray
 from .._io import atomic_write_bytes
 from ..errors import InputError, as_image, check_range
 
-__all__ = ["phone_exif", "write_phone_photo"]
+__all__ = ["gradient_photo", "phone_exif", "write_gradient_photos", "write_phone_photo"]
 
 # np.rot90 k taking the *upright* picture to the stored pixels for each EXIF orientation
 # (6: the viewer rotates the stored pixels 90 degrees clockwise, so they are stored 90 counter-clockwise).
@@ -108,3 +109,60 @@ def write_phone_photo(
     payload = b"Exif\x00\x00" + phone_exif(orientation, int(focal_35mm), stored.shape[1], stored.shape[0])
     app1 = b"\xff\xe1" + struct.pack(">H", len(payload) + 2) + payload
     atomic_write_bytes(path, jpeg[:2] + app1 + jpeg[2:])
+
+
+def gradient_photo(height: int, width: int, seed: int = 0) -> NDArray[np.uint8]:
+    """A smooth photo-like picture: a random colour plus random linear ramps along x and y.
+
+    Each channel is ``a + b * x / width + c * y / height`` with ``a`` in U(0, 255) and ``b``,
+    ``c`` in U(-200, 200), clipped to [0, 255]; smooth enough to survive resizing and JPEG,
+    distinct enough between seeds to tell crops apart.
+
+    Args:
+        height: rows, pixels, >= 1.
+        width: columns, pixels, >= 1.
+        seed: seed of the colours.
+
+    Returns:
+        (height, width, 3) uint8 (the channel order is arbitrary: the colours are random).
+
+    Example:
+        >>> gradient_photo(30, 40, seed=1).shape
+        (30, 40, 3)
+    """
+    check_range("height", height, 1, None, integer=True)
+    check_range("width", width, 1, None, integer=True)
+    check_range("seed", seed, 0, None, integer=True)
+    rng = np.random.default_rng(int(seed))
+    y, x = np.mgrid[0:height, 0:width].astype(np.float32)
+    a, b, c = rng.uniform(0, 255, 3), rng.uniform(-200, 200, 3), rng.uniform(-200, 200, 3)
+    img = a + b * (x / width)[..., None] + c * (y / height)[..., None]
+    return np.clip(img, 0, 255).astype(np.uint8)
+
+
+def write_gradient_photos(
+    folder: str | os.PathLike[str], n: int = 3, size: tuple[int, int] = (300, 400), seed: int = 0
+) -> Path:
+    """Write ``g0.png`` ... ``g{n-1}.png``: :func:`gradient_photo` s with seeds ``seed``, ``seed + 1``, ...
+
+    A folder of stand-in photos for the photo-texture options of the SynthNOCS generator
+    (``SynthConfig.photo_dirs``); no real photo is needed.
+
+    Args:
+        folder: the folder to write into (created).
+        n: number of photos, >= 1.
+        size: (height, width) of each photo, pixels.
+        seed: seed of the first photo.
+
+    Returns:
+        ``folder`` as a :class:`~pathlib.Path`.
+    """
+    check_range("n", n, 1, None, integer=True)
+    out = Path(folder)
+    out.mkdir(parents=True, exist_ok=True)
+    for i in range(n):
+        ok, buf = cv2.imencode(".png", gradient_photo(size[0], size[1], seed + i))
+        if not ok:
+            raise InputError(f"size must be an encodable image size, got {size}")
+        atomic_write_bytes(out / f"g{i}.png", buf.tobytes())
+    return out

@@ -14,6 +14,9 @@ from typing import Any
 
 import numpy as np
 
+from lightproto.testing.poses import random_axis_angle_rotation as rotation
+from lightproto.testing.poses import similarity_matrix as rt
+
 CASE_DIR = Path(__file__).parent / "cases"
 CASE_FILES = {"unidp": "public_cases.json", "lapose": "public_cases_lapose.json"}
 TOL = 1e-6
@@ -69,21 +72,6 @@ def assert_close_nan(actual: Any, expected: Any, tol: float = TOL, what: str = "
     assert (nan_a == nan_e).all(), f"{what}: NaN pattern differs: {a} vs {e}"
     diff = np.abs(np.where(nan_a, 0.0, a) - np.where(nan_e, 0.0, e))
     assert diff.max(initial=0.0) <= tol, f"{what}: max |diff| {diff.max()} > {tol}"
-
-
-def rotation(rng: np.random.Generator, max_deg: float = 180.0) -> np.ndarray:
-    axis = rng.normal(size=3)
-    axis /= np.linalg.norm(axis)
-    a = math.radians(rng.uniform(0.0, max_deg))
-    k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
-    return np.eye(3) + math.sin(a) * k + (1 - math.cos(a)) * (k @ k)
-
-
-def rt(R: np.ndarray, s: float, t: Any) -> np.ndarray:
-    out = np.eye(4)
-    out[:3, :3] = s * R
-    out[:3, 3] = t
-    return out
 
 
 def random_records(num_images: int, seed: int, classes: tuple[int, ...] = (1, 3, 6)) -> list[dict[str, np.ndarray]]:

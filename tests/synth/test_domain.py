@@ -17,23 +17,14 @@ from lightproto.cli import main
 from lightproto.data.nocs import NOCSDataset
 from lightproto.data.synth import SynthConfig, SynthDataset, generate, render_scene, to_nocs_sample
 from lightproto.errors import InputError
+from lightproto.testing.photos import write_gradient_photos
 
 MAGENTA = (255, 0, 255)  # RGB; a colour the procedural textures and the shading never make exactly
 
 
-def _write_gradients(folder: Path, n: int = 3) -> Path:
-    folder.mkdir(parents=True, exist_ok=True)
-    rng = np.random.default_rng(0)
-    for i in range(n):
-        y, x = np.mgrid[0:300, 0:400].astype(np.float32)
-        img = rng.uniform(0, 255, 3) + rng.uniform(-150, 150, 3) * (x / 400)[..., None] + (y / 300)[..., None] * 60
-        cv2.imwrite(str(folder / f"g{i}.png"), np.clip(img, 0, 255).astype(np.uint8))
-    return folder
-
-
 @pytest.fixture(scope="module")
 def photos(tmp_path_factory):
-    return str(_write_gradients(tmp_path_factory.mktemp("photos")))
+    return str(write_gradient_photos(tmp_path_factory.mktemp("photos"), n=3, size=(300, 400), seed=0))
 
 
 @pytest.fixture(scope="module")
@@ -136,7 +127,7 @@ def test_negatives_need_photos_and_resuming_with_another_photo_set_is_refused(tm
     empty.mkdir()
     with pytest.raises(InputError, match="at least one image"):
         render_scene(SynthConfig(width=64, height=48, photo_dirs=(str(empty),), negatives=True), "neg", 0, 0)
-    mine = _write_gradients(tmp_path / "mine", 2)
+    mine = write_gradient_photos(tmp_path / "mine", n=2, size=(300, 400), seed=0)
     cfg = SynthConfig(width=64, height=48, photo_dirs=(str(mine),), negatives=True)
     generate(tmp_path / "ds", "neg", 1, config=cfg)
     cv2.imwrite(str(mine / "new.png"), np.zeros((300, 300, 3), np.uint8))

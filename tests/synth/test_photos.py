@@ -8,26 +8,18 @@ import pytest
 
 from lightproto.data.synth.photos import DEFAULT_EXCLUDE, PhotoLibrary
 from lightproto.errors import InputError
-
-
-def _gradient(h, w, seed=0):
-    """A smooth random-coloured gradient photo (h, w, 3) uint8 BGR, as cv2 writes it."""
-    rng = np.random.default_rng(seed)
-    y, x = np.mgrid[0:h, 0:w].astype(np.float32)
-    a, b, c = rng.uniform(0, 255, 3), rng.uniform(-200, 200, 3), rng.uniform(-200, 200, 3)
-    img = a + b * (x / w)[..., None] + c * (y / h)[..., None]
-    return np.clip(img, 0, 255).astype(np.uint8)
+from lightproto.testing.photos import gradient_photo
 
 
 @pytest.fixture
 def photo_dir(tmp_path):
     d = tmp_path / "photos"
     (d / "sub").mkdir(parents=True)
-    cv2.imwrite(str(d / "b.png"), _gradient(300, 400, 1))
-    cv2.imwrite(str(d / "a.jpg"), _gradient(600, 800, 2))
-    cv2.imwrite(str(d / "sub" / "c.webp"), _gradient(320, 320, 3))
-    cv2.imwrite(str(d / "tiny.png"), _gradient(40, 50, 4))  # below min_side
-    cv2.imwrite(str(d / ".hidden.png"), _gradient(300, 300, 5))
+    cv2.imwrite(str(d / "b.png"), gradient_photo(300, 400, 1))
+    cv2.imwrite(str(d / "a.jpg"), gradient_photo(600, 800, 2))
+    cv2.imwrite(str(d / "sub" / "c.webp"), gradient_photo(320, 320, 3))
+    cv2.imwrite(str(d / "tiny.png"), gradient_photo(40, 50, 4))  # below min_side
+    cv2.imwrite(str(d / ".hidden.png"), gradient_photo(300, 300, 5))
     (d / "notes.txt").write_text("not a photo")
     (d / "broken.jpg").write_bytes(b"\xff\xd8\xff garbage")
     return d
@@ -47,11 +39,11 @@ def test_exclusions_resolution_variants_and_pixel_limit(tmp_path):
     other = tmp_path / "wallpapers" / "Hills" / "contents" / "images"
     other.mkdir(parents=True)
     for w, h in ((400, 300), (800, 600), (1600, 1200)):
-        cv2.imwrite(str(other / f"{w}x{h}.png"), _gradient(h, w))
-    cv2.imwrite(str(pics / "800x600.png"), _gradient(600, 800))
-    cv2.imwrite(str(other / "1080x1920.png"), _gradient(1920, 1080))  # a portrait phone variant: not taken
-    cv2.imwrite(str(other.parent / "screenshot.png"), _gradient(300, 400))  # KDE's thumbnail of the same
-    cv2.imwrite(str(tmp_path / "Wine_by_Jakkub_Mede.jpg"), _gradient(300, 400))
+        cv2.imwrite(str(other / f"{w}x{h}.png"), gradient_photo(h, w))
+    cv2.imwrite(str(pics / "800x600.png"), gradient_photo(600, 800))
+    cv2.imwrite(str(other / "1080x1920.png"), gradient_photo(1920, 1080))  # a portrait phone variant: not taken
+    cv2.imwrite(str(other.parent / "screenshot.png"), gradient_photo(300, 400))  # KDE's thumbnail of the same
+    cv2.imwrite(str(tmp_path / "Wine_by_Jakkub_Mede.jpg"), gradient_photo(300, 400))
     lib = PhotoLibrary([tmp_path], max_side=700, exclude=("Cups", *DEFAULT_EXCLUDE))
     # one picture per variant folder: the smallest that reaches max_side; the excluded ones are gone
     assert [p[len(str(tmp_path)) + 1 :] for p in lib.paths] == ["wallpapers/Hills/contents/images/800x600.png"]
@@ -130,9 +122,9 @@ def test_bad_arguments_and_empty_libraries_are_refused(tmp_path):
 
 
 def test_sized_copies_and_symlinks_count_once(tmp_path):
-    cv2.imwrite(str(tmp_path / "Elephants.jpg"), _gradient(300, 400))
-    cv2.imwrite(str(tmp_path / "Elephants_3840x2160.jpg"), _gradient(600, 800))
-    cv2.imwrite(str(tmp_path / "Other_1x1.png"), _gradient(300, 400))  # no "Other.png": a picture of its own
+    cv2.imwrite(str(tmp_path / "Elephants.jpg"), gradient_photo(300, 400))
+    cv2.imwrite(str(tmp_path / "Elephants_3840x2160.jpg"), gradient_photo(600, 800))
+    cv2.imwrite(str(tmp_path / "Other_1x1.png"), gradient_photo(300, 400))  # no "Other.png": a picture of its own
     (tmp_path / "link.jpg").symlink_to(tmp_path / "Elephants.jpg")
     names = [p[len(str(tmp_path)) + 1 :] for p in PhotoLibrary([tmp_path, tmp_path]).paths]
     assert names == ["Elephants.jpg", "Other_1x1.png"]
@@ -152,15 +144,15 @@ def test_the_linear_lookup_table_equals_the_power_law():
 def test_the_projects_real_photo_test_images_are_refused(tmp_path, folder):
     d = tmp_path.joinpath(*folder)
     d.mkdir(parents=True)
-    cv2.imwrite(str(d / "coffee.png"), _gradient(300, 400))
+    cv2.imwrite(str(d / "coffee.png"), gradient_photo(300, 400))
     with pytest.raises(InputError, match="real-photo test images"):
         PhotoLibrary([tmp_path])
     samples = tmp_path / "opencv" / "samples" / "data"
     ok = tmp_path / "mine" / "samples" / "data"  # "samples/data" alone is not OpenCV's
     ok.mkdir(parents=True)
-    cv2.imwrite(str(ok / "x.png"), _gradient(300, 400))
+    cv2.imwrite(str(ok / "x.png"), gradient_photo(300, 400))
     assert len(PhotoLibrary([ok])) == 1
     samples.mkdir(parents=True)
-    cv2.imwrite(str(samples / "fruits.jpg"), _gradient(300, 400))
+    cv2.imwrite(str(samples / "fruits.jpg"), gradient_photo(300, 400))
     with pytest.raises(InputError, match="real-photo test images"):
         PhotoLibrary([samples])
