@@ -7,6 +7,8 @@ examples build their data one way, in one place:
   (:func:`make_scene`) and the matching of predicted poses to their truth;
 * :mod:`.poses`: random rotations and 4 x 4 similarity transforms;
 * :mod:`.datasets`: tiny NOCS-format datasets of posed cuboids written to a folder;
+* :mod:`.nocs_files`: REAL275 / CAMERA25 images written as the field's files are, without
+  lightproto (the fixtures of its readers);
 * :mod:`.photos`: synthetic photos (phone JPEGs with EXIF, smooth gradient pictures);
 * :mod:`.models`: tiny untrained model files.
 

@@ -1,1 +1,1 @@
-"""Tests of lightproto.data (a package so its helper module `fixtures` has a unique name)."""
+"""Tests of lightproto.data (their REAL275 / CAMERA25 fixture files: lightproto.testing.nocs_files)."""

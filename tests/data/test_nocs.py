@@ -21,9 +21,10 @@ from lightproto.data.nocs import (
     list_split,
 )
 from lightproto.errors import DataError, InputError
+from lightproto.testing.nocs_files import HEIGHT as H
+from lightproto.testing.nocs_files import WIDTH as W
+from lightproto.testing.nocs_files import write_camera_train, write_real_test, write_split_lists
 from lightproto.types import Camera
-
-from .fixtures import H, W, write_camera_train, write_real_test, write_split_lists
 
 Q = 1.0 / 255.0  # one 8-bit NOCS step
 

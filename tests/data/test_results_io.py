@@ -10,8 +10,7 @@ from scipy.spatial.transform import Rotation
 from lightproto.data import read_results, read_sample, record_from_sample, result_filename, write_result
 from lightproto.data.results import REQUIRED_KEYS
 from lightproto.errors import DataError, InputError
-
-from .fixtures import write_real_test
+from lightproto.testing.nocs_files import write_real_test
 
 
 def _record(n: int = 2, m: int = 3, seed: int = 0) -> dict:
