@@ -48,6 +48,7 @@ LAYERS: dict[str, int] = {
     # 4: torch backends; datasets
     "lightproto.features": 4,
     "lightproto.data": 4,
+    "lightproto.testing.datasets": 4,  # tiny NOCS datasets, written with lightproto.data
     # 5: model files
     "lightproto.modelfile": 5,
     # 6: the detector and what uses it
@@ -57,6 +58,7 @@ LAYERS: dict[str, int] = {
     # 7: training (it validates with the detector and calibrates with the evaluation)
     "lightproto.training": 7,
     "lightproto.losses": 7,  # the old path: a re-export of lightproto.training.losses
+    "lightproto.testing.models": 7,  # tiny model files: a backend, a bank and build_model_file
     # 8: the command line and the public package
     "lightproto.commands": 8,
     "lightproto.cli": 8,

@@ -16,11 +16,12 @@ import json
 import numpy as np
 import pytest
 import torch
-from cuboid_scenes import CAM, write_cuboid_scene
 
 from lightproto import InputError
 from lightproto.data import NOCSDataset
+from lightproto.data.nocs import REAL275_CAMERA as CAM
 from lightproto.prototypes import PrototypeBank
+from lightproto.testing.datasets import write_cuboid_dataset
 from lightproto.training import RESUMABLE_CHANGES, TrainConfig, annotate, compute_losses, train
 from lightproto.training.checkpoint import to_host
 from lightproto.training.losses import (
@@ -43,10 +44,7 @@ no_cuda = pytest.mark.skipif(torch.cuda.is_available(), reason="CUDA is availabl
 def scenes(tmp_path_factory):
     root = tmp_path_factory.mktemp("device_scenes")
     bank = PrototypeBank.default(feature_dim=8, n_vertices=200)
-    rng = np.random.default_rng(0)
-    small = CAM.resized(320, 240)
-    for i in range(4):
-        write_cuboid_scene(root / f"{i:04d}", bank, rng, n_objects=2, image_size=(240, 320), camera=small)
+    write_cuboid_dataset(root, bank, 4, seed=0, n_objects=2, camera=CAM.resized(320, 240), write_camera=False)
     return root
 
 

@@ -6,20 +6,20 @@ examples build their data one way, in one place:
 * :mod:`.scenes`: multi-instance 2D-3D correspondence scenes for the solvers
   (:func:`make_scene`) and the matching of predicted poses to their truth;
 * :mod:`.poses`: random rotations and 4 x 4 similarity transforms;
-* :mod:`.datasets`: tiny NOCS-format datasets of posed cuboids written to a folder;
+* :mod:`.photos`: synthetic photos (phone JPEGs with EXIF, smooth gradient pictures);
 * :mod:`.nocs_files`: REAL275 / CAMERA25 images written as the field's files are, without
   lightproto (the fixtures of its readers);
-* :mod:`.photos`: synthetic photos (phone JPEGs with EXIF, smooth gradient pictures);
+* :mod:`.datasets`: tiny NOCS-format datasets of posed cuboids, written with
+  :func:`lightproto.data.write_sample`;
 * :mod:`.models`: tiny untrained model files.
 
-Importing it loads numpy, scipy, OpenCV and lightproto's own modules, never torch
-(:func:`write_tiny_model` imports it when called).
+The package itself re-exports the first three, which sit low in the import layers (numpy,
+scipy and OpenCV; no torch), so solver tests stay light; import :mod:`.datasets` and
+:mod:`.models`, which build on the dataset and training layers, by their module path.
 """
 
 from __future__ import annotations
 
-from .datasets import CuboidTruth, write_cuboid_dataset, write_cuboid_sample
-from .models import write_tiny_model
 from .photos import gradient_photo, phone_exif, write_gradient_photos, write_phone_photo
 from .poses import random_axis_angle_rotation, random_rotation, similarity_matrix
 from .scenes import (
@@ -35,7 +35,6 @@ from .scenes import (
 
 __all__ = [
     "CorrespondenceScene",
-    "CuboidTruth",
     "MatchResult",
     "SceneInstance",
     "SceneOptions",
@@ -48,9 +47,6 @@ __all__ = [
     "random_rotation",
     "residuals_at_truth",
     "similarity_matrix",
-    "write_cuboid_dataset",
-    "write_cuboid_sample",
     "write_gradient_photos",
     "write_phone_photo",
-    "write_tiny_model",
 ]

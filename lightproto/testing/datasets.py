@@ -17,12 +17,13 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
+from .._typing import F64
+from ..camera import Camera
 from ..data.nocs import REAL275_CAMERA, write_camera_file, write_sample
 from ..errors import InputError, check_range
 from ..geometry import rotation_about_y
 from ..prototypes import PrototypeBank
 from ..rasterize import rasterize
-from ..types import F64, Camera
 
 __all__ = ["CuboidTruth", "write_cuboid_sample", "write_cuboid_dataset"]
 

@@ -7,8 +7,8 @@ import math
 import numpy as np
 from numpy.typing import ArrayLike
 
+from .._typing import F64
 from ..errors import check_range
-from ..types import F64
 
 __all__ = ["random_rotation", "random_axis_angle_rotation", "similarity_matrix"]
 
