@@ -18,3 +18,19 @@ def model_path(tmp_path_factory):
     return write_tiny_model(
         tmp_path_factory.mktemp("tiny_model") / "m.pt", input_size=(96, 128), n_vertices=300, seed=0
     )
+
+
+
+@pytest.fixture(scope="session")
+def train_scenes(tmp_path_factory):
+    """Four 320 x 240 images of two posed cuboids each (a NOCS-format folder without camera.json)."""
+    from lightproto.data.nocs import REAL275_CAMERA
+    from lightproto.prototypes import PrototypeBank
+    from lightproto.testing.datasets import write_cuboid_dataset
+
+    root = tmp_path_factory.mktemp("train_scenes")
+    bank = PrototypeBank.default(feature_dim=8, n_vertices=200)
+    write_cuboid_dataset(root, bank, 4, seed=0, n_objects=2, camera=REAL275_CAMERA.resized(320, 240),
+                         write_camera=False)
+    return root
+

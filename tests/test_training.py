@@ -13,25 +13,19 @@ from lightproto.data import NOCSDataset
 from lightproto.data.nocs import REAL275_CAMERA as CAM
 from lightproto.detector import Detector
 from lightproto.prototypes import PrototypeBank
-from lightproto.testing.datasets import write_cuboid_dataset
+from lightproto.testing.models import TINY_TRAIN_BACKEND, tiny_train_config
 from lightproto.training import MixSampler, TrainConfig, annotate, lr_at, train
 
-SMALL = {"preset": "tiny", "input_size": [128, 160]}
+SMALL = TINY_TRAIN_BACKEND
 
 
 @pytest.fixture(scope="module")
-def scenes(tmp_path_factory):
-    root = tmp_path_factory.mktemp("train_scenes")
-    bank = PrototypeBank.default(feature_dim=8, n_vertices=200)
-    write_cuboid_dataset(root, bank, 4, seed=0, n_objects=2, camera=CAM.resized(320, 240), write_camera=False)
-    return root
+def scenes(train_scenes):
+    return train_scenes
 
 
 def _config(root, **kw):
-    base = dict(data=(str(root),), backend="conv", backend_config=SMALL, iterations=3, batch_size=2, lr=1e-3,
-                warmup=1, n_vertices=200, workers=0, log_every=1, checkpoint_every=2, seed=3)
-    base.update(kw)
-    return TrainConfig(**base)
+    return tiny_train_config(root, **kw)
 
 
 def test_annotate_visible_vertices_project_inside_their_silhouette(scenes):

@@ -21,7 +21,7 @@ from lightproto import InputError
 from lightproto.data import NOCSDataset
 from lightproto.data.nocs import REAL275_CAMERA as CAM
 from lightproto.prototypes import PrototypeBank
-from lightproto.testing.datasets import write_cuboid_dataset
+from lightproto.testing.models import TINY_TRAIN_BACKEND, tiny_train_config
 from lightproto.training import RESUMABLE_CHANGES, TrainConfig, annotate, compute_losses, train
 from lightproto.training.checkpoint import to_host
 from lightproto.training.losses import (
@@ -35,24 +35,18 @@ from lightproto.training.losses import (
 )
 from lightproto.types import FeatureMaps
 
-SMALL = {"preset": "tiny", "input_size": [128, 160]}
+SMALL = TINY_TRAIN_BACKEND
 META = torch.device("meta")
 no_cuda = pytest.mark.skipif(torch.cuda.is_available(), reason="CUDA is available here: nothing to refuse")
 
 
 @pytest.fixture(scope="module")
-def scenes(tmp_path_factory):
-    root = tmp_path_factory.mktemp("device_scenes")
-    bank = PrototypeBank.default(feature_dim=8, n_vertices=200)
-    write_cuboid_dataset(root, bank, 4, seed=0, n_objects=2, camera=CAM.resized(320, 240), write_camera=False)
-    return root
+def scenes(train_scenes):
+    return train_scenes
 
 
 def _config(root, **kw):
-    base = dict(data=(str(root),), backend="conv", backend_config=SMALL, iterations=3, batch_size=2, lr=1e-3,
-                warmup=1, n_vertices=200, workers=0, log_every=1, checkpoint_every=2, seed=3)
-    base.update(kw)
-    return TrainConfig(**base)
+    return tiny_train_config(root, **kw)
 
 
 @pytest.fixture(scope="module")

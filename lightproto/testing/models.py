@@ -15,7 +15,10 @@ from typing import Any
 
 from ..errors import check_range
 
-__all__ = ["write_tiny_model"]
+__all__ = ["write_tiny_model", "tiny_train_config", "TINY_TRAIN_BACKEND"]
+
+#: The tiny ``conv`` backend that the training tests train (a few milliseconds per step).
+TINY_TRAIN_BACKEND: dict[str, Any] = {"preset": "tiny", "input_size": [128, 160]}
 
 
 def write_tiny_model(
@@ -66,3 +69,27 @@ def write_tiny_model(
     out = Path(path)
     save_model_file(out, build_model_file(backend, bank, TrainConfig(data=("unused",)), dict(meta or {})))
     return out
+
+
+def tiny_train_config(root: str | os.PathLike[str], **overrides: Any) -> Any:
+    """A 3-iteration :class:`~lightproto.training.TrainConfig` on ``root`` with the tiny backend.
+
+    Batch 2, 200 vertices per prototype, no data workers, a log line every iteration and a
+    checkpoint every 2, seed 3; ``overrides`` replace any field.
+
+    Args:
+        root: a NOCS-format training folder (e.g. one written by
+            :func:`lightproto.testing.datasets.write_cuboid_dataset`).
+        **overrides: :class:`~lightproto.training.TrainConfig` fields.
+
+    Returns:
+        The :class:`~lightproto.training.TrainConfig`.
+    """
+    from ..training import TrainConfig
+
+    base: dict[str, Any] = dict(
+        data=(str(root),), backend="conv", backend_config=dict(TINY_TRAIN_BACKEND), iterations=3, batch_size=2,
+        lr=1e-3, warmup=1, n_vertices=200, workers=0, log_every=1, checkpoint_every=2, seed=3,
+    )
+    base.update(overrides)
+    return TrainConfig(**base)
