@@ -36,7 +36,8 @@ from typing import Any
 
 import numpy as np
 
-from .errors import InputError, ModelError, check_range
+from .errors import InputError, ModelError
+from .validation import check_range
 
 __all__ = [
     "ScoreCalibration",

@@ -22,8 +22,9 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from ._typing import F64
-from .errors import InputError, as_K, check_range
+from .errors import InputError
 from .io.exif import ExifInfo, focal_length_px, read_exif_info
+from .validation import as_K, check_range
 
 __all__ = ["Camera", "as_camera", "camera_from_exif", "guess_camera", "DEFAULT_FOV_DEG"]
 

@@ -22,8 +22,9 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
-from .errors import InputError, check_range
+from .errors import InputError
 from .types import F64, Correspondences
+from .validation import check_range
 
 __all__ = ["MatchOptions", "CategoryMatches", "match_features", "nearest_vertices"]
 

@@ -31,8 +31,9 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ._io import atomic_write
-from .errors import InputError, ModelError, check_range, describe
+from .errors import InputError, ModelError, describe
 from .types import CATEGORIES, F64
+from .validation import as_int_array, as_size, check_range
 
 __all__ = [
     "NOCS_MEAN_SIZES_MM",
@@ -146,7 +147,7 @@ def meshify(size: ArrayLike, n_vertices: int = 1000) -> tuple[F64, NDArray[np.in
         >>> counts, v.shape, f.shape
         ((10, 23, 10), (1120, 3), (1908, 3))
     """
-    s = _as_size(size, "size")
+    s = as_size(size, "size")
     check_range("n_vertices", n_vertices, 8, None, integer=True)
     counts = _grid_counts(s, int(n_vertices))
     if min(counts) < 2:
@@ -157,16 +158,6 @@ def meshify(size: ArrayLike, n_vertices: int = 1000) -> tuple[F64, NDArray[np.in
     half = s / 2.0
     verts, faces = _cuboid_grids(-half, half, counts)
     return verts, faces, counts
-
-
-def _as_size(size: ArrayLike, name: str) -> F64:
-    try:
-        s = np.asarray(size, dtype=np.float64).reshape(-1)
-    except (TypeError, ValueError):
-        raise InputError(f"{name} must be 3 positive numbers (x, y, z), got {describe(size)}") from None
-    if s.shape != (3,) or not np.isfinite(s).all() or not (s > 0).all():
-        raise InputError(f"{name} must be 3 positive finite numbers (x, y, z), got {np.asarray(size).tolist()}")
-    return s
 
 
 def _readonly(a: np.ndarray) -> np.ndarray:
@@ -488,7 +479,7 @@ class PrototypeBank:
             raise InputError(f"sizes must be a non-empty mapping name -> (3,) size, got {describe(sizes)}")
         protos = []
         for name, size in sizes.items():
-            s = _as_size(size, f"sizes[{name!r}]")
+            s = as_size(size, f"sizes[{name!r}]")
             if mean_scales is None:
                 scale = float(np.linalg.norm(s))
             else:
@@ -568,8 +559,8 @@ class PrototypeBank:
         Raises:
             InputError: for ids out of range or a padded vertex slot.
         """
-        v = _as_ids(vertex_ids, "vertex_ids")
-        c = _as_ids(category_ids, "category_ids")
+        v = as_int_array(vertex_ids, "vertex_ids", allow_scalar=True)
+        c = as_int_array(category_ids, "category_ids", allow_scalar=True)
         if c.size == 1 and v.size != 1:
             c = np.full(v.shape, int(c[0]), dtype=np.int64)
         if c.shape != v.shape:
@@ -674,10 +665,3 @@ class PrototypeBank:
         return cls.from_state(state)
 
 
-def _as_ids(x: ArrayLike, name: str) -> NDArray[np.int64]:
-    a = np.asarray(x)
-    if a.ndim == 0:
-        a = a.reshape(1)
-    if a.ndim != 1 or (a.size and a.dtype.kind not in "iu"):
-        raise InputError(f"{name} must be a 1-D integer array, got {describe(a)}")
-    return a.astype(np.int64)

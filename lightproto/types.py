@@ -21,9 +21,10 @@ from numpy.typing import NDArray
 
 from ._typing import F64
 from .camera import Camera
-from .errors import InputError, as_points, check_range, describe
+from .errors import InputError, describe
 from .geometry import box_corners as _box_corners
 from .geometry import transform_points
+from .validation import as_points, check_range
 
 if TYPE_CHECKING:  # pragma: no cover
     import torch

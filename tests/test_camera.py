@@ -14,10 +14,10 @@ from test_imageio import encode, jpeg_with_exif, phone_tiff, quadrant_image
 
 from lightproto import Camera, InputError
 from lightproto.camera import as_camera, camera_from_exif, guess_camera
-from lightproto.errors import as_K
 from lightproto.geometry import apply_intrinsics, unproject_pixels
 from lightproto.io.exif import ExifInfo, read_exif_info
 from lightproto.io.images import read_image, read_image_reduced, read_photo
+from lightproto.validation import as_K
 
 SKEWED = np.array([[500.0, 3.0, 320.0], [0.0, 480.0, 240.0], [0.0, 0.0, 1.0]])
 

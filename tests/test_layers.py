@@ -27,6 +27,7 @@ LAYERS: dict[str, int] = {
     # 0: no lightproto imports but each other: array aliases, errors and validation, helpers
     "lightproto._typing": 0,
     "lightproto.errors": 0,
+    "lightproto.validation": 0,
     "lightproto._scoped": 0,
     "lightproto._pipeline": 0,
     # 1: pure geometry; bytes in and out (images, EXIF tags, atomic writes)

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from lightproto import CATEGORIES, Camera, Correspondences, Detection, InputError
-from lightproto.errors import as_image, as_K, as_points, check_range
+from lightproto.validation import as_image, as_K, as_points, check_range
 
 
 def test_camera_K_and_from_K_round_trip():

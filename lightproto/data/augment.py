@@ -16,7 +16,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from ..errors import as_image, check_range
+from ..validation import as_image, check_range
 
 __all__ = ["PhotometricAugment"]
 

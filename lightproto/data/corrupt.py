@@ -50,7 +50,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from ..errors import InputError, LightprotoError, as_image, check_range, describe
+from ..errors import InputError, LightprotoError, describe
+from ..validation import as_image, check_range
 
 __all__ = [
     "CORRUPTIONS",

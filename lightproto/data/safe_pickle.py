@@ -90,7 +90,7 @@ def _latin1_encode(text: str, encoding: str = "utf-8") -> bytes:
     return text.encode("latin-1")
 
 
-def _check_count(what: str, n: int, limit: int) -> None:
+def _check_pickle_limit(what: str, n: int, limit: int) -> None:
     """Refuse ``n`` above ``limit``; ``what`` reads as 'a list of length', 'an array of bytes'."""
     if n > limit:
         raise _Refused(f"{what} {n} exceeds the limit of {limit}")
@@ -126,11 +126,11 @@ def _numpy_helpers() -> dict[tuple[str, str], Any]:
     def reconstruct(cls: Any, shape: Any, dtype: Any) -> Any:
         if cls is not _NDARRAY:
             raise _Refused(f"_reconstruct is admitted only for numpy.ndarray, got {type(cls).__name__}")
-        _check_count("an array of elements", _array_elements(shape), MAX_ARRAY_ELEMENTS)
+        _check_pickle_limit("an array of elements", _array_elements(shape), MAX_ARRAY_ELEMENTS)
         return mu._reconstruct(np.ndarray, shape, dtype)
 
     def frombuffer(buf: Any, dtype: Any, shape: Any, order: Any) -> Any:
-        _check_count("an array of elements", _array_elements(shape), MAX_ARRAY_ELEMENTS)
+        _check_pickle_limit("an array of elements", _array_elements(shape), MAX_ARRAY_ELEMENTS)
         return nu._frombuffer(buf, dtype, shape, order)
 
     table: dict[tuple[str, str], Any] = {("numpy", "ndarray"): _NDARRAY, ("numpy", "dtype"): np.dtype}
@@ -152,7 +152,7 @@ def _bounded_container(kind: type) -> Any:
                 continue
             except OverflowError:  # len(range(10**30))
                 n = MAX_ITEMS + 1
-            _check_count(f"a {kind.__name__} of length", n, MAX_ITEMS)
+            _check_pickle_limit(f"a {kind.__name__} of length", n, MAX_ITEMS)
         return kind(*args, **kwargs)
 
     build.__name__ = build.__qualname__ = kind.__name__
@@ -164,9 +164,9 @@ def _bounded_bytes(kind: type) -> Any:
 
     def build(*args: Any) -> Any:
         if args and isinstance(args[0], int):
-            _check_count(f"a {kind.__name__} of size", args[0], MAX_ARRAY_BYTES)
+            _check_pickle_limit(f"a {kind.__name__} of size", args[0], MAX_ARRAY_BYTES)
         elif args and not isinstance(args[0], (str, bytes, bytearray)):
-            _check_count(f"a {kind.__name__} of length", len(args[0]), MAX_ARRAY_BYTES)
+            _check_pickle_limit(f"a {kind.__name__} of length", len(args[0]), MAX_ARRAY_BYTES)
         return kind(*args)
 
     build.__name__ = build.__qualname__ = kind.__name__
@@ -205,11 +205,11 @@ _CONTAINERS = (np.ndarray, dict, list, tuple, set, frozenset)
 def _children(x: Any) -> list[Any] | None:
     """The elements of a container or object array (None for a plain array); checks array limits."""
     if isinstance(x, np.ndarray):
-        _check_count("an array of elements", x.size, MAX_ARRAY_ELEMENTS)
-        _check_count("an array of bytes", x.size * max(x.itemsize, 1), MAX_ARRAY_BYTES)
+        _check_pickle_limit("an array of elements", x.size, MAX_ARRAY_ELEMENTS)
+        _check_pickle_limit("an array of bytes", x.size * max(x.itemsize, 1), MAX_ARRAY_BYTES)
         if not x.dtype.hasobject:
             return None
-        _check_count("an object array of elements", x.size, MAX_ITEMS)
+        _check_pickle_limit("an object array of elements", x.size, MAX_ITEMS)
         return x.reshape(-1).tolist()
     if isinstance(x, dict):
         return [*x.keys(), *x.values()]
@@ -258,7 +258,7 @@ def _check_result(obj: Any) -> None:
             items, height, nbytes = items + c_items, max(height, 1 + c_height), nbytes + c_bytes
         if items > MAX_ITEMS:
             raise _Refused(f"the result holds more than {MAX_ITEMS} objects (counted as a tree)")
-        _check_count("arrays of total bytes", nbytes, MAX_TOTAL_ARRAY_BYTES)
+        _check_pickle_limit("arrays of total bytes", nbytes, MAX_TOTAL_ARRAY_BYTES)
         open_ids.discard(id(x))
         done[id(x)] = (items, height, nbytes)
 

@@ -42,12 +42,13 @@ import numpy as np
 from .._scoped import SharedSetting
 from ..calibration import ScoreCalibration
 from ..camera import DEFAULT_FOV_DEG, as_camera, camera_from_exif, guess_camera
-from ..errors import InputError, ModelError, as_image, check_range, describe
+from ..errors import InputError, ModelError, describe
 from ..geometry import apply_intrinsics, box_corners, cell_centers, transform_points
 from ..io.exif import ExifInfo
 from ..io.images import read_photo
 from ..matching import CategoryMatches, match_features
 from ..types import F64, Camera, Detection, PoseHypothesis
+from ..validation import as_image, check_range
 from .model import load_model
 from .options import DetectorOptions
 from .scoring import detection_score

@@ -32,8 +32,9 @@ from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 
-from ..errors import C_INT_MAX, InputError, check_range, describe
+from ..errors import InputError, describe
 from ..matching import MatchOptions
+from ..validation import C_INT_MAX, check_choice, check_range
 
 if TYPE_CHECKING:
     from ..solvers import ColmapOptions, ExtractOptions, PoseSolver, RefineOptions, UsacOptions
@@ -316,8 +317,8 @@ def _as_pnp(value: Any, solver: Any) -> UsacOptions | ColmapOptions:
     """``pnp`` from solver options or a mapping of their fields, switched to ``solver``'s class if given."""
     from ..solvers import SOLVERS
 
-    if solver is not None and (not isinstance(solver, str) or solver not in SOLVERS):
-        raise InputError(f"solver must be one of {', '.join(repr(n) for n in SOLVERS)}, got {solver!r}")
+    if solver is not None:
+        check_choice("solver", solver, SOLVERS)
     if value is _STAGE_DEFAULT:
         value = SOLVERS[solver or "usac"].options_class()
     if isinstance(value, Mapping):

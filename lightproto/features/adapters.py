@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
-from ..errors import check_range
+from ..validation import check_range
 
 __all__ = ["AdapterOptions", "Adapter", "make_adapters"]
 

@@ -43,6 +43,7 @@ from torch import nn
 
 from ..errors import InputError, describe
 from ..types import FeatureMaps
+from ..validation import check_choice, check_height_width
 
 __all__ = [
     "FeatureBackend",
@@ -62,6 +63,9 @@ __all__ = [
     "check_size",
     "seeded",
 ]
+
+#: The old name of :func:`lightproto.validation.check_height_width`, kept for the public ``__all__`` here.
+check_size = check_height_width
 
 #: ImageNet channel statistics (RGB, values in [0, 1]) used by DINOv2 and lightproto's CNNs.
 IMAGENET_MEAN: tuple[float, float, float] = (0.485, 0.456, 0.406)
@@ -377,20 +381,6 @@ def _merge(base: dict[str, Any], over: Mapping[str, Any]) -> dict[str, Any]:
         else:
             out[k] = copy.deepcopy(v)
     return out
-
-
-def check_choice(name: str, value: Any, choices: tuple[Any, ...]) -> None:
-    """Raise InputError unless ``value`` is one of ``choices``."""
-    if value not in choices:
-        raise InputError(f"{name} must be one of {list(choices)}, got {value!r}")
-
-
-def check_size(name: str, value: Any) -> None:
-    """Raise InputError unless ``value`` is a pair of positive integers (H, W)."""
-    ok = isinstance(value, (tuple, list)) and len(value) == 2
-    ok = ok and all(isinstance(v, (int, np.integer)) and not isinstance(v, bool) and v > 0 for v in value)
-    if not ok:
-        raise InputError(f"{name} must be (H, W), two positive integers, got {value!r}")
 
 
 # --------------------------------------------------------------------------------------------

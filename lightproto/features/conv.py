@@ -38,8 +38,9 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from ..errors import InputError, check_range
+from ..errors import InputError
 from ..types import FeatureMaps
+from ..validation import check_range
 from .base import (
     FeatureBackend,
     check_choice,

@@ -42,8 +42,9 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from ..errors import InputError, check_range
-from .base import check_choice, group_norm, minmax_normalize, resample_cells
+from ..errors import InputError
+from ..validation import check_choice, check_range
+from .base import group_norm, minmax_normalize, resample_cells
 
 __all__ = [
     "DecoderOptions",

@@ -35,9 +35,10 @@ import numpy as np
 import torch
 from torch import nn
 
-from ..errors import InputError, ModelError, check_range
+from ..errors import InputError, ModelError
 from ..geometry import cell_centers
 from ..types import FeatureMaps
+from ..validation import check_range
 from .base import (
     FeatureBackend,
     check_choice,
@@ -197,7 +198,7 @@ def opencv_descriptors(image: np.ndarray, options: FrozenOptions | None = None) 
     """
     import cv2
 
-    from ..errors import as_image
+    from ..validation import as_image
 
     o = options or FrozenOptions()
     image = as_image(image, min_size=o.descriptor_stride)

@@ -60,9 +60,10 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from ..errors import InputError, ModelError, check_range
+from ..errors import InputError, ModelError
 from ..types import FeatureMaps
-from .base import FeatureBackend, check_choice, check_size, normalize_features, seeded
+from ..validation import check_bool, check_choice, check_height_width, check_range
+from .base import FeatureBackend, normalize_features, seeded
 from .conv import _Head, _upsample2
 
 __all__ = [
@@ -456,7 +457,7 @@ class MobilenetOptions:
     seed: int = 0
 
     def __post_init__(self) -> None:
-        check_size("input_size", self.input_size)
+        check_height_width("input_size", self.input_size)
         object.__setattr__(self, "input_size", tuple(int(v) for v in self.input_size))
         if min(self.input_size) < 32:
             raise InputError(f"input_size must be at least 32 x 32, got {tuple(self.input_size)}")
@@ -464,8 +465,7 @@ class MobilenetOptions:
         check_choice("padding", self.padding, _PADDINGS)
         if self.padding == "auto":
             object.__setattr__(self, "padding", "tf-same" if self.trunk_weights == "oidv4" else "symmetric")
-        if not isinstance(self.align_cells, bool):
-            raise InputError(f"align_cells must be a bool, got {self.align_cells!r}")
+        check_bool("align_cells", self.align_cells)
         check_range("finetune_blocks", self.finetune_blocks, 0, _N_FEATURES, integer=True)
         check_range("adapter_rank", self.adapter_rank, 0, None, integer=True)
         check_range("adapter_blocks", self.adapter_blocks, 0, _N_FEATURES, integer=True)

@@ -32,7 +32,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from ..errors import InputError, ModelError, check_range
+from ..errors import InputError, ModelError
+from ..validation import check_bool, check_range
 from .adapters import Adapter
 from .base import options_to_dict
 
@@ -98,8 +99,7 @@ class ViTOptions:
         if self.img_size < self.patch_size:
             raise InputError(f"img_size must be >= patch_size={self.patch_size}, got {self.img_size}")
         for name in ("qkv_bias", "proj_bias", "ffn_bias", "interpolate_antialias"):
-            if not isinstance(getattr(self, name), bool):
-                raise InputError(f"{name} must be a bool, got {getattr(self, name)!r}")
+            check_bool(name, getattr(self, name))
 
     @property
     def pos_grid(self) -> int:

@@ -30,8 +30,9 @@ from typing import Any
 
 import torch
 
-from ..errors import InputError, check_range
+from ..errors import InputError
 from ..types import FeatureMaps
+from ..validation import check_bool, check_range
 from .adapters import AdapterOptions, make_adapters
 from .base import (
     FeatureBackend,
@@ -74,8 +75,7 @@ class VitAdapterOptions:
         object.__setattr__(self, "input_size", divisible_size(self.input_size, self.backbone.patch_size))
         check_range("feature_dim", self.feature_dim, 1, None, integer=True)
         check_range("seed", self.seed, 0, None, integer=True)
-        if not isinstance(self.train_backbone, bool):
-            raise InputError(f"train_backbone must be a bool, got {self.train_backbone!r}")
+        check_bool("train_backbone", self.train_backbone)
         if min(self.input_size) < self.decoder.level_strides[0]:
             raise InputError(
                 f"input_size must be at least decoder.level_strides[0]={self.decoder.level_strides[0]}, "

@@ -2,20 +2,13 @@
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 from typing import Any
 
-from ..errors import InputError, describe
+from ..errors import InputError
+from ..validation import as_path
 
-__all__ = ["as_path", "read_bytes"]
-
-
-def as_path(path: Any, name: str = "path") -> Path:
-    """``path`` as a :class:`~pathlib.Path`; InputError unless it is a str or os.PathLike."""
-    if isinstance(path, (str, os.PathLike)):
-        return Path(path)
-    raise InputError(f"{name} must be a file path (str or os.PathLike), got {describe(path)}")
+__all__ = ["read_bytes"]
 
 
 def read_bytes(path: Any, name: str = "path") -> tuple[Path, bytes]:

@@ -21,7 +21,7 @@ from collections.abc import Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
-from ..errors import check_width_height
+from ..validation import as_width_height
 from ._files import read_bytes
 
 __all__ = [
@@ -340,7 +340,7 @@ def focal_length_px(
             return None
         width, height = upright
     else:
-        width, height = check_width_height(image_size, "image_size")
+        width, height = as_width_height(image_size, "image_size")
     exif = info.tags
     if not exif:
         log.debug("camera_from_exif: %s has no EXIF", source)

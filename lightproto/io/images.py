@@ -45,8 +45,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .._scoped import SharedSetting
-from ..errors import InputError, as_image, check_range, check_width_height
-from ._files import as_path, read_bytes
+from ..errors import InputError
+from ..validation import as_image, as_path, as_width_height, check_range
+from ._files import read_bytes
 from .atomic import atomic_write_bytes
 from .exif import ExifInfo, exif_info, stored_size
 
@@ -266,7 +267,7 @@ def read_image_reduced(
     Raises:
         InputError: as :func:`read_image`, or for a malformed ``min_size``.
     """
-    mw, mh = check_width_height(min_size, "min_size")
+    mw, mh = as_width_height(min_size, "min_size")
     check_range("min_long_side", min_long_side, 1, None, integer=True)
     p, data = read_bytes(path)
     return _decode_reduced(data, p, exif_info(data, p), (mw, mh), int(min_long_side))
@@ -332,7 +333,7 @@ def read_photo(path: str | os.PathLike[str], min_size: tuple[int, int] | None = 
     Raises:
         InputError: as :func:`read_image`, or for a malformed ``min_size``.
     """
-    size = None if min_size is None else check_width_height(min_size, "min_size")
+    size = None if min_size is None else as_width_height(min_size, "min_size")
     check_range("min_long_side", min_long_side, 1, None, integer=True)
     p, data = read_bytes(path)
     info = exif_info(data, p)

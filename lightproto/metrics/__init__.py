@@ -16,6 +16,7 @@ from typing import Any
 
 from ..errors import InputError, describe
 from ..types import CATEGORIES
+from ..validation import check_choice
 from . import lapose as _lapose
 from . import unidp as _unidp
 from ._records import flatten_records
@@ -56,8 +57,7 @@ PROTOCOLS = ("unidp", "lapose")
 
 
 def _check_protocol(protocol: Any) -> str:
-    if protocol not in PROTOCOLS:
-        raise InputError(f"protocol must be one of {PROTOCOLS}, got {protocol!r}")
+    check_choice("protocol", protocol, PROTOCOLS)
     return str(protocol)
 
 

@@ -25,6 +25,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from ..errors import InputError, describe
 from ..types import F64
+from ..validation import as_flags
 
 __all__ = [
     "Y_SYMMETRY_STEPS",
@@ -76,17 +77,6 @@ def _as_sizes(x: ArrayLike, name: str, n: int) -> F64:
         if a.shape[0] != 1:
             raise InputError(f"{name} must have {n} rows like the RTs, got {a.shape[0]}")
         a = np.broadcast_to(a, (n, 3))
-    return a
-
-
-def _as_flags(x: ArrayLike | bool, name: str, n: int) -> NDArray[np.bool_]:
-    a = np.asarray(x)
-    if a.dtype != np.bool_:
-        raise InputError(f"{name} must be a bool or an (N,) bool array, got {describe(x)}")
-    if a.ndim == 0:
-        return np.full(n, bool(a))
-    if a.shape != (n,):
-        raise InputError(f"{name} must be a bool or an ({n},) bool array, got shape {a.shape}")
     return a
 
 
@@ -256,7 +246,7 @@ def box_iou(
     n = _pair_count(p, g, "pred_RT", "gt_RT")
     p, g = np.broadcast_to(p, (n, 4, 4)), np.broadcast_to(g, (n, 4, 4))
     ps, gs = _as_sizes(pred_size, "pred_size", n), _as_sizes(gt_size, "gt_size", n)
-    sym = _as_flags(symmetric, "symmetric", n)
+    sym = as_flags(symmetric, "symmetric", n)
     return _out(_box_iou(p, ps, g, gs, sym), single_p and single_g)
 
 

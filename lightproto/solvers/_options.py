@@ -11,7 +11,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any, NamedTuple
 
-from ..errors import C_INT_MAX, InputError, check_range, describe
+from ..validation import C_INT_MAX, check_bool, check_choice, check_range
 
 __all__ = ["Interval", "validate_options", "C_INT_MAX"]
 
@@ -36,7 +36,7 @@ def validate_options(
     """Check every listed field of a frozen options dataclass; coerce integers to int.
 
     Integer fields whose interval has no upper bound are bounded by
-    :data:`lightproto.errors.C_INT_MAX` (the C ``int`` the backends take).
+    :data:`lightproto.validation.C_INT_MAX` (the C ``int`` the backends take).
 
     Raises:
         InputError: naming the first field that is out of its bounds, not a bool, or
@@ -51,9 +51,6 @@ def validate_options(
         object.__setattr__(obj, name, int(v) if b.integer else float(v))
     for name in flags:
         v = getattr(obj, name)
-        if not isinstance(v, bool):
-            raise InputError(f"{name} must be a bool, got {describe(v)}")
+        check_bool(name, v)
     for name, allowed in (choices or {}).items():
-        v = getattr(obj, name)
-        if v not in allowed:
-            raise InputError(f"{name} must be one of {', '.join(repr(a) for a in allowed)}, got {v!r}")
+        check_choice(name, getattr(obj, name), allowed)

@@ -65,8 +65,9 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
-from ..errors import InputError, check_range
+from ..errors import InputError
 from ..types import F64, PoseHypothesis
+from ..validation import as_options, check_range
 from ._options import C_INT_MAX, Interval, validate_options
 from .pose import PoseSolver, UsacSolver, _check_pair, _errors, _lm, _solver_K, _spread_ok, one_blas_thread
 from .suppress import suppress_duplicate_translations
@@ -443,11 +444,7 @@ def _check_extract_args(solver: Any, min_points: Any, max_instances: Any, option
         )
     check_range("min_points", min_points, 4, C_INT_MAX, integer=True)
     check_range("max_instances", max_instances, 1, C_INT_MAX, integer=True)
-    if options is None:
-        return ExtractOptions()
-    if not isinstance(options, ExtractOptions):
-        raise InputError(f"options must be an ExtractOptions, got {type(options).__name__}")
-    return options
+    return as_options(options, ExtractOptions)
 
 
 @dataclass

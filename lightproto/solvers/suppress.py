@@ -20,20 +20,11 @@ from collections.abc import Sequence
 import numpy as np
 from numpy.typing import ArrayLike
 
-from ..errors import InputError, check_range
+from ..errors import InputError
 from ..types import F64
+from ..validation import as_boxes, check_range
 
 __all__ = ["box_iou_2d", "suppress_overlapping_boxes_2d", "suppress_duplicate_translations"]
-
-
-def _as_boxes_2d(boxes: ArrayLike, name: str) -> F64:
-    """(N, 4) float64 ``[x0, y0, x1, y1]`` boxes, finite and not inverted."""
-    b = np.asarray(boxes, dtype=np.float64)
-    if b.ndim != 2 or b.shape[1] != 4:
-        raise InputError(f"{name} must be (N, 4) boxes [x0, y0, x1, y1], got shape {b.shape}")
-    if not np.isfinite(b).all() or (b[:, 2:] < b[:, :2]).any():
-        raise InputError(f"{name} must be finite with x0 <= x1 and y0 <= y1")
-    return b
 
 
 def box_iou_2d(a: ArrayLike, b: ArrayLike) -> F64:
@@ -53,8 +44,8 @@ def box_iou_2d(a: ArrayLike, b: ArrayLike) -> F64:
         >>> box_iou_2d(np.array([[0., 0., 2., 2.]]), np.array([[1., 0., 3., 2.], [5., 5., 6., 6.]]))
         array([[0.33333333, 0.        ]])
     """
-    a = _as_boxes_2d(a, "a")
-    b = _as_boxes_2d(b, "b")
+    a = as_boxes(a, "a")
+    b = as_boxes(b, "b")
     lo = np.maximum(a[:, None, :2], b[None, :, :2])
     hi = np.minimum(a[:, None, 2:], b[None, :, 2:])
     inter = np.prod(np.clip(hi - lo, 0.0, None), axis=-1)
@@ -92,7 +83,7 @@ def suppress_overlapping_boxes_2d(boxes: ArrayLike, category_ids: Sequence[int],
         >>> suppress_overlapping_boxes_2d(b, [0, 0, 1, 2], 0.5)
         [0, 1, 3]
     """
-    boxes = _as_boxes_2d(boxes, "boxes")
+    boxes = as_boxes(boxes, "boxes")
     cats = np.asarray(category_ids).reshape(-1)
     if len(cats) != len(boxes):
         raise InputError(f"category_ids must have {len(boxes)} entries like boxes, got {len(cats)}")

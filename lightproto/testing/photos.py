@@ -17,7 +17,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .._io import atomic_write_bytes
-from ..errors import InputError, as_image, check_range
+from ..errors import InputError
+from ..validation import as_image, check_range
 
 __all__ = ["phone_exif", "write_phone_photo"]
 

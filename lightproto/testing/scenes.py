@@ -32,9 +32,10 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial import cKDTree
 
-from ..errors import InputError, as_K, check_range
+from ..errors import InputError
 from ..geometry import apply_intrinsics, cell_centers, rotation_angle_deg
 from ..types import F64, Camera
+from ..validation import as_K, check_range
 
 __all__ = [
     "SceneOptions",

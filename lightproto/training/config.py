@@ -6,8 +6,8 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
-from ..errors import InputError, check_range
-from ..features.base import check_choice
+from ..errors import InputError
+from ..validation import check_choice, check_count, check_range
 from .losses import KAPPA
 from .schedule import SCHEDULES
 
@@ -19,12 +19,6 @@ TARGETS: tuple[str, ...] = ("vertices", "cells-hard", "cells-soft")
 RESUMABLE_CHANGES: frozenset[str] = frozenset(
     {"threads", "workers", "log_every", "checkpoint_every", "val_data", "val_every", "val_images", "inference"}
 )
-
-
-def _check_optional_count(name: str, value: Any) -> None:
-    """Raise InputError unless ``value`` is None (no limit) or an integer >= 1."""
-    if value is not None:
-        check_range(name, value, 1, None, integer=True)
 
 
 @dataclass(frozen=True)
@@ -130,14 +124,14 @@ class TrainConfig:
         check_range("kappa", self.kappa, 0.0, None, low_open=True)
         check_range("mask_weight", self.mask_weight, 0.0, None)
         check_range("fg_bce_weight", self.fg_bce_weight, 0.0, None)
-        _check_optional_count("max_vertices_per_object", self.max_vertices_per_object)
+        check_count("max_vertices_per_object", self.max_vertices_per_object, optional=True)
         check_choice("targets", self.targets, TARGETS)
         check_range("soft_sigma", self.soft_sigma, 0.0, None, low_open=True)
-        _check_optional_count("max_cells_per_object", self.max_cells_per_object)
+        check_count("max_cells_per_object", self.max_cells_per_object, optional=True)
         check_choice("schedule", self.schedule, SCHEDULES)
         check_range("n_vertices", self.n_vertices, 24, None, integer=True)
         check_range("seed", self.seed, 0, 2**31 - 1, integer=True)
-        _check_optional_count("threads", self.threads)
+        check_count("threads", self.threads, optional=True)
         check_range("workers", self.workers, 0, None, integer=True)
         check_range("log_every", self.log_every, 1, None, integer=True)
         check_range("checkpoint_every", self.checkpoint_every, 1, None, integer=True)

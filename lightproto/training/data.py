@@ -17,9 +17,9 @@ import numpy as np
 import torch
 
 from ..errors import InputError
-from ..features.base import check_choice
 from ..geometry import align_rotation_y
 from ..types import SYMMETRIC_CATEGORIES, Camera
+from ..validation import check_choice
 
 __all__ = [
     "BRANCHES",

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 
-from ..features.base import check_choice
+from ..validation import check_choice
 
 __all__ = ["SCHEDULES", "ONE_CYCLE_START", "lr_at"]
 

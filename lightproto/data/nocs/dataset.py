@@ -19,8 +19,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ...errors import DataError, InputError, as_image, as_K, describe
+from ...errors import DataError, InputError, describe
 from ...types import CATEGORIES, F64, Camera
+from ...validation import as_image, as_K
 from .layout import (
     BACKGROUND_ID,
     bboxes_from_instance_map,

@@ -48,6 +48,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from ...errors import DataError, InputError, describe
 from ...types import F64, Camera
+from ...validation import as_finite_array
 
 __all__ = [
     "REAL275_CAMERA",
@@ -294,34 +295,13 @@ def srt_matrices(scales: F64, rotations: F64, translations: F64) -> F64:
     return T
 
 
-def float_array(x: Any, name: str, shape: tuple[int, ...], positive: bool = False) -> F64:
-    """``x`` as a finite float64 array of ``shape`` (and > 0 where ``positive``).
-
-    Raises:
-        InputError: naming ``name``, for another shape, NaN or inf, or a value <= 0.
-    """
-    try:
-        a = np.asarray(x, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise InputError(f"{name} must be a float array of shape {shape}, got {describe(x)}") from None
-    if a.size == 0 and 0 in shape:
-        a = a.reshape(shape)
-    if a.shape != shape:
-        raise InputError(f"{name} must have shape {shape}, got {a.shape}")
-    if not np.isfinite(a).all():
-        raise InputError(f"{name} must be finite, got NaN or inf")
-    if positive and a.size and a.min() <= 0:
-        raise InputError(f"{name} must be > 0, got minimum {a.min():.6g}")
-    return a
-
-
 def label_rotations(x: Any, n: int) -> F64:
     """``x`` as (n, 3, 3) float64 rotation matrices, within :data:`ROTATION_ATOL` of orthonormal.
 
     Raises:
         InputError: for another shape, NaN or inf, or a matrix that is not a rotation.
     """
-    R = float_array(x, "rotations", (n, 3, 3))
+    R = as_finite_array(x, "rotations", (n, 3, 3))
     if n:
         err = np.abs(R @ R.transpose(0, 2, 1) - np.eye(3)).max(axis=(1, 2))
         det = np.linalg.det(R)

@@ -20,12 +20,12 @@ from numpy.typing import NDArray
 
 from ...errors import DataError, InputError, describe
 from ...types import CATEGORIES, F64, Camera
+from ...validation import as_finite_array
 from ..safe_pickle import safe_load_pickle
 from .layout import (
     BACKGROUND_ID,
     CAMERA_FILE,
     LABEL_REQUIRED,
-    float_array,
     label_rotations,
     read_file_bytes,
 )
@@ -273,10 +273,10 @@ def read_label(path: Path) -> dict[str, Any]:
         "rotations": _as_written(label_rotations, path, _label_array(label, "rotations", (n, 3, 3), path), n),
         "translations": _label_array(label, "translations", (n, 3), path),
         "scales": _as_written(
-            float_array, path, _label_array(label, "scales", (n,), path), "scales", (n,), positive=True
+            as_finite_array, path, _label_array(label, "scales", (n,), path), "scales", (n,), positive=True
         ),
         "sizes": _as_written(
-            float_array, path, _label_array(label, "size", (n, 3), path), "sizes", (n, 3), positive=True
+            as_finite_array, path, _label_array(label, "size", (n, 3), path), "sizes", (n, 3), positive=True
         ),
     }
     if "handle_visibility" in label:

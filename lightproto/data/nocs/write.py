@@ -18,14 +18,14 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ..._io import atomic_path, atomic_write_bytes, atomic_write_text
-from ...errors import DataError, InputError, as_image, describe
+from ...errors import DataError, InputError, describe
 from ...types import CATEGORIES, Camera
+from ...validation import as_finite_array, as_image, as_int_array
 from ..safe_pickle import dumps_compat
 from .layout import (
     BACKGROUND_ID,
     CAMERA_FILE,
     bboxes_from_instance_map,
-    float_array,
     label_rotations,
     prefix_path,
     sample_file,
@@ -94,20 +94,6 @@ def _depth_mm(depth: Any, shape: tuple[int, int]) -> NDArray[np.uint16]:
 
 
 # ------------------------------------------------------------------------ argument checks
-
-
-def _int_vector(x: Any, name: str, n: int | None, low: int, high: int) -> NDArray[np.int64]:
-    a = np.asarray(x)
-    if a.size == 0:
-        a = a.reshape(0)
-    if a.ndim != 1 or not (np.issubdtype(a.dtype, np.integer) or a.size == 0):
-        raise InputError(f"{name} must be a 1D integer array, got {describe(x)}")
-    if n is not None and a.shape[0] != n:
-        raise InputError(f"{name} must have {n} entries (one per instance), got {a.shape[0]}")
-    a = a.astype(np.int64)
-    if a.size and (a.min() < low or a.max() > high):
-        raise InputError(f"{name} must be integers in [{low}, {high}], got values {sorted(set(a.tolist()))}")
-    return a
 
 
 def _names(x: Any, name: str, n: int) -> list[str]:
@@ -212,16 +198,16 @@ def write_sample(
     imap = np.asarray(instance_map)
     if imap.shape != (H, W) or imap.dtype != np.uint8:
         raise InputError(f"instance_map must be ({H}, {W}) uint8 like the image, got {describe(instance_map)}")
-    cat = _int_vector(category_ids, "category_ids", None, 0, len(CATEGORIES) - 1)
+    cat = as_int_array(category_ids, "category_ids", 0, len(CATEGORIES) - 1)
     n = len(cat)
-    inst = _int_vector(instance_ids, "instance_ids", n, 0, BACKGROUND_ID - 1)
+    inst = as_int_array(instance_ids, "instance_ids", 0, BACKGROUND_ID - 1, n=n)
     names = _names(model_names, "model_names", n)
     R = label_rotations(rotations, n)
-    t = float_array(translations, "translations", (n, 3))
-    s = float_array(scales, "scales", (n,), positive=True)
-    sz = float_array(sizes, "sizes", (n, 3), positive=True)
+    t = as_finite_array(translations, "translations", (n, 3))
+    s = as_finite_array(scales, "scales", (n,), positive=True)
+    sz = as_finite_array(sizes, "sizes", (n, 3), positive=True)
     hv = _handle_visible(handle_visible, n)
-    d_ids = _int_vector(distractor_ids, "distractor_ids", None, 0, BACKGROUND_ID - 1)
+    d_ids = as_int_array(distractor_ids, "distractor_ids", 0, BACKGROUND_ID - 1)
     d_names = ["distractor"] * len(d_ids) if len(distractor_models) == 0 else None
     if d_names is None:
         d_names = _names(distractor_models, "distractor_models", len(d_ids))

@@ -6,8 +6,9 @@ import os
 from dataclasses import dataclass, fields
 from typing import Any
 
-from ...errors import InputError, check_range, describe
+from ...errors import InputError, describe
 from ...types import CATEGORIES, Camera
+from ...validation import check_bool, check_range
 
 __all__ = ["SynthConfig", "REAL275_INTRINSICS", "SPLIT_KEYS"]
 
@@ -125,8 +126,7 @@ class SynthConfig:
         self._pair("distance_m", 0.1, 10.0)
         check_range("roll_deg", self.roll_deg, 0.0, 45.0)
         for name in ("shadows", "sensor_effects"):
-            if not isinstance(getattr(self, name), bool):
-                raise InputError(f"{name} must be a bool, got {describe(getattr(self, name))}")
+            check_bool(name, getattr(self, name))
         check_range("min_visible_pixels", self.min_visible_pixels, 1, None, integer=True)
         object.__setattr__(self, "min_visible_pixels", int(self.min_visible_pixels))
         check_range("handle_min_fraction", self.handle_min_fraction, 0.0, 1.0)
@@ -141,8 +141,7 @@ class SynthConfig:
         for name in _PHOTO_PROBS:
             check_range(name, getattr(self, name), 0.0, 1.0)
             object.__setattr__(self, name, float(getattr(self, name)))
-        if not isinstance(self.negatives, bool):
-            raise InputError(f"negatives must be a bool, got {describe(self.negatives)}")
+        check_bool("negatives", self.negatives)
         if self.negatives and not self.photo_dirs:
             raise InputError("photo_dirs must name the folders of object-free photos when negatives=True, got none")
 

@@ -29,7 +29,8 @@ from typing import Any
 import numpy as np
 
 from ..._io import atomic_write_text
-from ...errors import InputError, check_range, describe
+from ...errors import InputError, describe
+from ...validation import check_range
 from ..nocs import NOCSSample, bboxes_from_instance_map, is_complete, write_camera_file, write_sample
 from .config import SynthConfig
 from .domain import library_for

@@ -9,8 +9,9 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from ...errors import InputError, check_range, describe
+from ...errors import InputError, describe
 from ...types import CATEGORIES, F64, Camera
+from ...validation import check_range
 from .config import SPLIT_KEYS, SynthConfig
 from .domain import library_for, photo_backdrop, photo_rng, randomize_layout
 from .render import develop, render_layout

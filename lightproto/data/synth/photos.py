@@ -45,7 +45,8 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from ...errors import DataError, InputError, check_range, describe
+from ...errors import DataError, InputError, describe
+from ...validation import check_range
 from .appearance import to_linear
 
 __all__ = [

@@ -22,8 +22,9 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ...errors import InputError, as_K, as_points, check_range, describe
+from ...errors import InputError, describe
 from ...types import F64
+from ...validation import as_K, as_points, check_range
 
 __all__ = ["Fragments", "rasterize", "face_normals"]
 
