@@ -36,10 +36,11 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .errors import InputError, as_K, check_range, describe
-from .geometry import box_corners
+from .errors import InputError, describe
+from .geometry import box_corners, project_camera_points
 from .prototypes import PrototypeBank
 from .types import F64
+from .validation import as_finite_array, as_int_array, as_K, as_rotations, check_choice, check_range
 
 __all__ = ["OCCLUSION_RULES", "Rasterization", "rasterize"]
 
@@ -107,62 +108,6 @@ class Rasterization:
         return np.count_nonzero(self.silhouettes, axis=0) > 1
 
 
-def _as_category_ids(x: ArrayLike, num_categories: int) -> NDArray[np.int64]:
-    a = np.asarray(x)
-    if a.ndim != 1 or (a.size and a.dtype.kind not in "iu"):
-        raise InputError(f"category_ids must be an (M,) integer array, got {describe(a)}")
-    a = a.astype(np.int64)
-    if a.size and (a.min() < 0 or a.max() >= num_categories):
-        raise InputError(f"category_ids must be in [0, {num_categories - 1}], got {a.tolist()}")
-    return a
-
-
-def _as_rotations(x: ArrayLike, m: int, atol: float = 1e-4) -> F64:
-    try:
-        r = np.asarray(x, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise InputError(f"rotations must be ({m}, 3, 3) float, got {describe(x)}") from None
-    if r.shape != (m, 3, 3):
-        raise InputError(f"rotations must be ({m}, 3, 3) float, got shape {r.shape}")
-    if not np.isfinite(r).all():
-        raise InputError("rotations must be finite, got NaN or inf")
-    err = np.abs(r @ np.swapaxes(r, 1, 2) - np.eye(3)).max(axis=(1, 2)) if m else np.zeros(0)
-    if (err > atol).any():
-        bad = int(np.argmax(err > atol))
-        raise InputError(f"rotations must be orthonormal, got rotations[{bad}] off by {err[bad]:.3g}")
-    if m and (np.linalg.det(r) < 0).any():
-        bad = int(np.argmax(np.linalg.det(r) < 0))
-        raise InputError(f"rotations must have det +1, got a reflection (det -1) at rotations[{bad}]")
-    return r
-
-
-def _as_per_object(x: ArrayLike | None, name: str, shape: tuple[int, ...], positive: bool) -> F64:
-    if x is None:
-        return np.ones(shape)
-    try:
-        a = np.asarray(x, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise InputError(f"{name} must be {shape} float, got {describe(x)}") from None
-    if a.shape != shape:
-        raise InputError(f"{name} must be {shape} float, got shape {a.shape}")
-    if not np.isfinite(a).all():
-        raise InputError(f"{name} must be finite, got NaN or inf")
-    if positive and not (a > 0).all():
-        raise InputError(f"{name} must be > 0, got {a.min()}")
-    return a
-
-
-def _project(points_cam: F64, K: F64) -> F64:
-    """(..., 3) camera points -> (..., 2) pixels; NaN where Z <= 0 (as geometry.apply_intrinsics)."""
-    z = points_cam[..., 2]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        x = points_cam[..., 0] / z
-        y = points_cam[..., 1] / z
-    uv = np.stack([K[0, 0] * x + K[0, 1] * y + K[0, 2], K[1, 1] * y + K[1, 2]], axis=-1)
-    uv[z <= 0] = np.nan
-    return uv
-
-
 def _candidate_rects(corners_cam: F64, K: F64, stride: int, height: int, width: int) -> NDArray[np.int64]:
     """Map rows y0..y1 and columns x0..x1 whose rays may hit each box, from its camera-frame corners.
 
@@ -179,9 +124,9 @@ def _candidate_rects(corners_cam: F64, K: F64, stride: int, height: int, width: 
         hull of its corners' projections), the whole map when some are behind; empty
         (y0 > y1) when all are behind or the rectangle misses the map.
     """
-    z = corners_cam[..., 2]
+    pixels, front = project_camera_points(corners_cam, K)
     with np.errstate(invalid="ignore"):
-        cells = (_project(corners_cam, K) - (stride - 1) / 2.0) / stride
+        cells = (pixels - (stride - 1) / 2.0) / stride
         lo = np.floor(cells.min(axis=1))  # (M, 2) x, y; NaN where a corner is behind
         hi = np.ceil(cells.max(axis=1))
     rect = np.stack(
@@ -193,14 +138,14 @@ def _candidate_rects(corners_cam: F64, K: F64, stride: int, height: int, width: 
         ],
         axis=1,
     )
-    some_behind = (z <= 0).any(axis=1)
+    some_behind = ~front.all(axis=1)
     rect[some_behind] = [0, height - 1, 0, width - 1]
     rect = np.nan_to_num(rect, nan=0.0).astype(np.int64)
     rect[:, 0] = np.maximum(rect[:, 0], 0)
     rect[:, 1] = np.minimum(rect[:, 1], height - 1)
     rect[:, 2] = np.maximum(rect[:, 2], 0)
     rect[:, 3] = np.minimum(rect[:, 3], width - 1)
-    empty = (z <= 0).all(axis=1) | (rect[:, 2] > rect[:, 3])
+    empty = ~front.any(axis=1) | (rect[:, 2] > rect[:, 3])
     rect[empty, :2] = [1, 0]
     return rect
 
@@ -255,20 +200,21 @@ def rasterize(
     """
     if not isinstance(bank, PrototypeBank):
         raise InputError(f"bank must be a PrototypeBank, got {describe(bank)}")
-    cats = _as_category_ids(category_ids, bank.num_categories)
+    cats = as_int_array(category_ids, "category_ids", 0, bank.num_categories - 1)
     m = int(cats.shape[0])
-    R = _as_rotations(rotations, m)
-    t = _as_per_object(translations, "translations", (m, 3), positive=False)
+    R = as_rotations(rotations, "rotations", m)
+    t = as_finite_array(translations, "translations", (m, 3))
     k = as_K(K, allow_skew=True)
     check_range("height", height, 1, None, integer=True)
     check_range("width", width, 1, None, integer=True)
     check_range("stride", stride, 1, None, integer=True)
     h, w, s = int(height), int(width), int(stride)
-    sd = _as_per_object(scales, "scales", (m,), positive=True)[:, None] * _as_per_object(
-        deformations, "deformations", (m, 3), positive=True
-    )
-    if occlusion not in OCCLUSION_RULES:
-        raise InputError(f"occlusion must be one of {list(OCCLUSION_RULES)}, got {occlusion!r}")
+    s_obj = np.ones(m) if scales is None else as_finite_array(scales, "scales", (m,), positive=True)
+    d_obj = np.ones((m, 3))
+    if deformations is not None:
+        d_obj = as_finite_array(deformations, "deformations", (m, 3), positive=True)
+    sd = s_obj[:, None] * d_obj
+    check_choice("occlusion", occlusion, OCCLUSION_RULES)
     return _rasterize(bank, cats, R, t, sd, k, h, w, s, occlusion)
 
 
@@ -292,7 +238,7 @@ def _rasterize(
 
     # Per-vertex projections.
     verts_cam = np.matmul(bank.vertices_padded[cats] * sd[:, None, :], np.swapaxes(R, 1, 2)) + t[:, None, :]
-    vertex_pixels = _project(verts_cam, K)
+    vertex_pixels = project_camera_points(verts_cam, K)[0]  # NaN behind the camera
     vertex_pixels[~bank.valid[cats]] = np.nan
     vertex_cells = (vertex_pixels - (s - 1) / 2.0) / s
 

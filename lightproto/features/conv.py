@@ -40,11 +40,10 @@ from torch import nn
 
 from ..errors import InputError
 from ..types import FeatureMaps
-from ..validation import check_range
+from ..validation import check_height_width, check_range
 from .base import (
     FeatureBackend,
     check_choice,
-    check_size,
     normalize_features,
     resample_cells,
     seeded,
@@ -83,7 +82,7 @@ class ConvOptions:
     seed: int = 0
 
     def __post_init__(self) -> None:
-        check_size("input_size", self.input_size)
+        check_height_width("input_size", self.input_size)
         if min(self.input_size) < 32:
             raise InputError(f"input_size must be at least 32 x 32, got {tuple(self.input_size)}")
         for name in ("fpn_dim", "head_dim", "feature_dim"):

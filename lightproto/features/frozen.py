@@ -38,11 +38,10 @@ from torch import nn
 from ..errors import InputError, ModelError
 from ..geometry import cell_centers
 from ..types import FeatureMaps
-from ..validation import check_range
+from ..validation import check_height_width, check_range
 from .base import (
     FeatureBackend,
     check_choice,
-    check_size,
     divisible_size,
     normalize_features,
     resample_cells,
@@ -106,7 +105,7 @@ class FrozenOptions:
 
     def __post_init__(self) -> None:
         check_choice("source", self.source, _SOURCES)
-        check_size("input_size", self.input_size)
+        check_height_width("input_size", self.input_size)
         if self.source == "dinov2":
             if self.vit is None:
                 object.__setattr__(self, "vit", ViTOptions(**VIT_PRESETS["vits14"]))

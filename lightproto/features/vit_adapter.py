@@ -32,11 +32,10 @@ import torch
 
 from ..errors import InputError
 from ..types import FeatureMaps
-from ..validation import check_bool, check_range
+from ..validation import check_bool, check_height_width, check_range
 from .adapters import AdapterOptions, make_adapters
 from .base import (
     FeatureBackend,
-    check_size,
     divisible_size,
     normalize_features,
     seeded,
@@ -71,7 +70,7 @@ class VitAdapterOptions:
     seed: int = 0
 
     def __post_init__(self) -> None:
-        check_size("input_size", self.input_size)
+        check_height_width("input_size", self.input_size)
         object.__setattr__(self, "input_size", divisible_size(self.input_size, self.backbone.patch_size))
         check_range("feature_dim", self.feature_dim, 1, None, integer=True)
         check_range("seed", self.seed, 0, None, integer=True)

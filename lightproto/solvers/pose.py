@@ -31,8 +31,10 @@ from numpy.typing import ArrayLike, NDArray
 from threadpoolctl import threadpool_limits
 
 from .._scoped import SharedSetting
-from ..errors import InputError, as_K, as_points, as_rotation
+from ..errors import InputError
+from ..geometry import _project_camera_points
 from ..types import F64, PoseHypothesis
+from ..validation import as_K, as_points, as_rotation, check_choice
 from ._options import Interval, validate_options
 
 __all__ = [
@@ -198,18 +200,10 @@ class ColmapOptions:
 # ----------------------------------------------------------------------------- helpers
 
 
-def _project(points3d: F64, K: F64, R: F64, t: F64) -> tuple[F64, NDArray[np.bool_]]:
-    pc = np.einsum("nj,ij->ni", points3d, R) + t  # not BLAS: no thread start-up on a busy machine
-    front = pc[:, 2] > 0
-    z = np.where(front, pc[:, 2], 1.0)  # rows behind the camera are masked, not divided
-    uv = np.empty((len(pc), 2))
-    uv[:, 0] = K[0, 0] * pc[:, 0] / z + K[0, 1] * pc[:, 1] / z + K[0, 2]
-    uv[:, 1] = K[1, 1] * pc[:, 1] / z + K[1, 2]
-    return uv, front
-
-
 def _errors(points2d: F64, points3d: F64, K: F64, R: F64, t: F64) -> F64:
-    uv, front = _project(points3d, K, R, t)
+    """(N,) reprojection errors in px; inf for a point at or behind the camera (Z <= 0): never an inlier."""
+    pc = np.einsum("nj,ij->ni", points3d, R) + t  # not BLAS: no thread start-up on a busy machine
+    uv, front = _project_camera_points(pc, K)  # K validated by the callers
     err = np.hypot(uv[:, 0] - points2d[:, 0], uv[:, 1] - points2d[:, 1])
     err[~front] = np.inf
     return err
@@ -233,7 +227,7 @@ def _check_pair(points2d: ArrayLike, points3d: ArrayLike) -> tuple[F64, F64]:
 
 
 def _solver_K(K: Any) -> F64:
-    """:func:`~lightproto.errors.as_K` for the PnP solvers, which model no skew.
+    """:func:`~lightproto.validation.as_K` for the PnP solvers, which model no skew.
 
     OpenCV's PnP and pycolmap's pinhole camera have no skew parameter: a skewed K gave
     rotation errors (usac) or silently nothing (colmap), so it is refused as the
@@ -387,8 +381,9 @@ def polish_pose(
 
     Example:
         >>> K = np.array([[500., 0., 320.], [0., 500., 240.], [0., 0., 1.]])
+        >>> from lightproto.geometry import project_points
         >>> X = np.random.default_rng(0).uniform(-0.5, 0.5, (50, 3))
-        >>> uv = X[:, :2] / (X[:, 2:] + 3.0) * 500.0 + [320.0, 240.0]
+        >>> uv = project_points(X, np.eye(3), [0.0, 0.0, 3.0], K)
         >>> hyp = polish_pose(uv, X, K, np.eye(3), [0.01, 0.0, 3.02])
         >>> np.round(hyp.translation, 6) + 0.0, hyp.num_inliers
         (array([0., 0., 3.]), 50)
@@ -610,9 +605,7 @@ def get_solver(name: str = "usac", **options: Any) -> PoseSolver:
         ...
         lightproto.errors.InputError: solver must be one of 'colmap', 'usac', got 'ransac'
     """
-    if not isinstance(name, str) or name not in SOLVERS:
-        valid = ", ".join(repr(n) for n in sorted(SOLVERS))
-        raise InputError(f"solver must be one of {valid}, got {name!r}")
+    check_choice("solver", name, sorted(SOLVERS))
     cls = SOLVERS[name]
     fields = [f.name for f in dataclasses.fields(cls.options_class)]
     unknown = sorted(set(options) - set(fields))
