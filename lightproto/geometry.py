@@ -16,7 +16,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ._typing import F64
-from .errors import InputError, as_K, as_points, check_range
+from .errors import InputError
+from .validation import as_K, as_points, check_range
 
 __all__ = [
     "transform_points",

@@ -24,9 +24,10 @@ import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .errors import InputError, as_image, as_K, as_points, check_range, check_width_height, describe
+from .errors import InputError, describe
 from .geometry import box_corners, project_camera_points
 from .types import F64, Correspondences, Detection
+from .validation import as_image, as_K, as_points, as_width_height, check_range
 
 __all__ = [
     "PALETTE",
@@ -341,7 +342,7 @@ def draw_nocs_map(
             raise InputError(f"size must be None or the image's (width, height) {target}, got {size}")
         size = target
     if size is not None:
-        sw, sh = check_width_height(size, "size")
+        sw, sh = as_width_height(size, "size")
         if (sw, sh) != (p.shape[1], p.shape[0]):
             rgb = cv2.resize(rgb, (sw, sh), interpolation=cv2.INTER_NEAREST)
             valid = cv2.resize(valid.astype(np.uint8), (sw, sh), interpolation=cv2.INTER_NEAREST).astype(bool)

@@ -35,13 +35,13 @@ import numpy as np
 import torch
 from torch import nn
 
-from ..errors import InputError, ModelError, check_range
+from ..errors import InputError, ModelError
 from ..geometry import cell_centers
 from ..types import FeatureMaps
+from ..validation import check_height_width, check_range
 from .base import (
     FeatureBackend,
     check_choice,
-    check_size,
     divisible_size,
     normalize_features,
     resample_cells,
@@ -105,7 +105,7 @@ class FrozenOptions:
 
     def __post_init__(self) -> None:
         check_choice("source", self.source, _SOURCES)
-        check_size("input_size", self.input_size)
+        check_height_width("input_size", self.input_size)
         if self.source == "dinov2":
             if self.vit is None:
                 object.__setattr__(self, "vit", ViTOptions(**VIT_PRESETS["vits14"]))
@@ -197,7 +197,7 @@ def opencv_descriptors(image: np.ndarray, options: FrozenOptions | None = None) 
     """
     import cv2
 
-    from ..errors import as_image
+    from ..validation import as_image
 
     o = options or FrozenOptions()
     image = as_image(image, min_size=o.descriptor_stride)

@@ -30,12 +30,12 @@ from typing import Any
 
 import torch
 
-from ..errors import InputError, check_range
+from ..errors import InputError
 from ..types import FeatureMaps
+from ..validation import check_bool, check_height_width, check_range
 from .adapters import AdapterOptions, make_adapters
 from .base import (
     FeatureBackend,
-    check_size,
     divisible_size,
     normalize_features,
     seeded,
@@ -70,12 +70,11 @@ class VitAdapterOptions:
     seed: int = 0
 
     def __post_init__(self) -> None:
-        check_size("input_size", self.input_size)
+        check_height_width("input_size", self.input_size)
         object.__setattr__(self, "input_size", divisible_size(self.input_size, self.backbone.patch_size))
         check_range("feature_dim", self.feature_dim, 1, None, integer=True)
         check_range("seed", self.seed, 0, None, integer=True)
-        if not isinstance(self.train_backbone, bool):
-            raise InputError(f"train_backbone must be a bool, got {self.train_backbone!r}")
+        check_bool("train_backbone", self.train_backbone)
         if min(self.input_size) < self.decoder.level_strides[0]:
             raise InputError(
                 f"input_size must be at least decoder.level_strides[0]={self.decoder.level_strides[0]}, "

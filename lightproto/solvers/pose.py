@@ -31,9 +31,10 @@ from numpy.typing import ArrayLike, NDArray
 from threadpoolctl import threadpool_limits
 
 from .._scoped import SharedSetting
-from ..errors import InputError, as_K, as_points, as_rotation
+from ..errors import InputError
 from ..geometry import _project_camera_points
 from ..types import F64, PoseHypothesis
+from ..validation import as_K, as_points, as_rotation, check_choice
 from ._options import Interval, validate_options
 
 __all__ = [
@@ -226,7 +227,7 @@ def _check_pair(points2d: ArrayLike, points3d: ArrayLike) -> tuple[F64, F64]:
 
 
 def _solver_K(K: Any) -> F64:
-    """:func:`~lightproto.errors.as_K` for the PnP solvers, which model no skew.
+    """:func:`~lightproto.validation.as_K` for the PnP solvers, which model no skew.
 
     OpenCV's PnP and pycolmap's pinhole camera have no skew parameter: a skewed K gave
     rotation errors (usac) or silently nothing (colmap), so it is refused as the
@@ -604,9 +605,7 @@ def get_solver(name: str = "usac", **options: Any) -> PoseSolver:
         ...
         lightproto.errors.InputError: solver must be one of 'colmap', 'usac', got 'ransac'
     """
-    if not isinstance(name, str) or name not in SOLVERS:
-        valid = ", ".join(repr(n) for n in sorted(SOLVERS))
-        raise InputError(f"solver must be one of {valid}, got {name!r}")
+    check_choice("solver", name, sorted(SOLVERS))
     cls = SOLVERS[name]
     fields = [f.name for f in dataclasses.fields(cls.options_class)]
     unknown = sorted(set(options) - set(fields))

@@ -39,9 +39,10 @@ from typing import Any, ClassVar
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ..errors import InputError, as_rotation
+from ..errors import InputError
 from ..geometry import _project_camera_points, _project_camera_points_jacobian
 from ..types import F64
+from ..validation import as_finite_array, as_options, as_rotations
 from ._options import Interval, validate_options
 from .pose import _check_pair, _errors, _solver_K, one_blas_thread
 
@@ -418,23 +419,10 @@ def _prior_weight(n: int, o: RefineOptions) -> float:
     return o.prior_px * math.sqrt(n) / o.deformation_prior
 
 
-def _check_options(options: Any) -> RefineOptions:
-    if options is None:
-        return RefineOptions()
-    if not isinstance(options, RefineOptions):
-        raise InputError(f"options must be a RefineOptions, got {type(options).__name__}")
-    return options
-
-
 def _check_poses(rotations: Any, translations: Any) -> tuple[F64, F64]:
     """(M, 3, 3) rotations and (M, 3) finite translations, validated."""
-    Rs = [as_rotation(R, "rotation") for R in rotations]
-    ts = np.asarray(translations, dtype=np.float64)
-    if ts.ndim != 2 or ts.shape != (len(Rs), 3):
-        raise InputError(f"translations must be ({len(Rs)}, 3) like the rotations, got shape {ts.shape}")
-    if not np.all(np.isfinite(ts)):
-        raise InputError(f"translation must be finite, got {ts.tolist()}")
-    return (np.stack(Rs) if Rs else np.zeros((0, 3, 3))), ts
+    R = as_rotations(rotations, "rotations")
+    return R, as_finite_array(translations, "translations", (len(R), 3))
 
 
 def refine_9d_many(
@@ -484,7 +472,7 @@ def refine_9d_many(
     p2, p3 = _check_pair(points2d, points3d)
     k = _solver_K(K)
     R0, t0 = _check_poses(rotations, translations)
-    o = _check_options(options)
+    o = as_options(options, RefineOptions)
     M, n = len(R0), len(p2)
     if masks is None:
         allowed = np.ones((M, n), dtype=bool)

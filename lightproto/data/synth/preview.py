@@ -11,8 +11,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..._io import atomic_path
-from ...errors import DataError, InputError, check_range
+from ...errors import DataError, InputError
 from ...geometry import box_corners, project_camera_points
+from ...validation import check_range
 from .config import SynthConfig
 from .generator import BACKGROUND_ID, SynthScene, render_scene
 
