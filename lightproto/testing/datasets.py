@@ -20,10 +20,11 @@ from numpy.typing import NDArray
 from .._typing import F64
 from ..camera import Camera
 from ..data.nocs import REAL275_CAMERA, write_camera_file, write_sample
-from ..errors import InputError, check_range
+from ..errors import InputError
 from ..geometry import rotation_about_y
 from ..prototypes import PrototypeBank
 from ..rasterize import rasterize
+from ..validation import check_range
 
 __all__ = ["CuboidTruth", "write_cuboid_sample", "write_cuboid_dataset"]
 

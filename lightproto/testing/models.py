@@ -13,7 +13,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from ..errors import check_range
+from ..validation import check_range
 
 __all__ = ["write_tiny_model", "tiny_train_config", "TINY_TRAIN_BACKEND"]
 

@@ -8,7 +8,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from .._typing import F64
-from ..errors import check_range
+from ..validation import check_range
 
 __all__ = ["random_rotation", "random_axis_angle_rotation", "similarity_matrix"]
 
