@@ -27,9 +27,12 @@ def main() -> None:
     parser.add_argument("--model", default="default")
     parser.add_argument("--image", default=str(ROOT / "examples/data/synthnocs/demo/00000/0003"), help="sample prefix")
     parser.add_argument("--out", default=str(ROOT / "docs/detect_example.png"))
+    parser.add_argument("--min-score", type=float, default=None,
+                        help="score threshold (default: the model's; 0 draws every candidate)")
     args = parser.parse_args()
 
-    det = Detector.load(args.model, threads=2)
+    overrides = {} if args.min_score is None else {"min_score": args.min_score}
+    det = Detector.load(args.model, threads=2, **overrides)
     sample = read_sample(args.image, camera=_camera_of(args.image))
     rgb, cam = sample.image, sample.camera
     matches, _, cell = det.match(rgb)

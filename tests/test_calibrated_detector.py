@@ -18,9 +18,9 @@ DEMO = Path(__file__).resolve().parents[1] / "examples" / "data" / "synthnocs"
 
 @pytest.fixture(scope="module")
 def raw_detector() -> Detector:
-    # No cross-category suppression: calibrated scores may reorder detections across
-    # categories, so only with it off are the raw and calibrated sets the same detections.
-    return Detector.load("default", cross_category_iou=None)
+    # Raw scores, no threshold, no cross-category suppression: calibrated scores may reorder
+    # detections across categories, so only with it off are the raw and calibrated sets the same.
+    return Detector.load("default", cross_category_iou=None, calibrated_scores=False, min_score=0.0)
 
 
 @pytest.fixture(scope="module")
@@ -39,7 +39,8 @@ def _key(d):
 
 def test_calibrated_scores_are_the_map_of_the_raw_ones(raw_detector, sample):
     cal = _calibration(raw_detector.categories)
-    calibrated = Detector(raw_detector.backend, raw_detector.bank, raw_detector.options, score_calibration=cal)
+    options = dataclasses.replace(raw_detector.options, calibrated_scores=True)
+    calibrated = Detector(raw_detector.backend, raw_detector.bank, options, score_calibration=cal)
     raw = raw_detector(sample.image, sample.camera)
     out = calibrated(sample.image, sample.camera)
     assert raw and sorted(map(_key, raw)) == sorted(map(_key, out))
@@ -81,9 +82,19 @@ def test_model_file_carries_the_calibration_and_min_score(tmp_path):
         Detector.load(path)
 
 
-def test_uncalibrated_models_keep_every_detection_by_default():
-    det = Detector.load("default")
+def test_uncalibrated_models_keep_every_detection_by_default(model_path):
+    det = Detector.load(model_path)
     assert det.score_calibration is None and det.options.min_score == 0.0
+
+
+def test_the_shipped_default_is_calibrated_and_drops_what_is_probably_wrong(sample):
+    det = Detector.load("default")
+    assert det.score_calibration is not None and det.options.min_score == 0.5
+    assert det.score_calibration.meta["object_free_images"] > 0  # calibrated with object-free images
+    dets = det(sample.image, sample.camera)
+    assert dets and all(0.5 <= d.score < 1.0 for d in dets)
+    everything = det.with_options(min_score=0.0)(sample.image, sample.camera)
+    assert len(everything) > len(dets)
 
 
 def test_evaluation_ignores_min_score(raw_detector):

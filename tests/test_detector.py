@@ -121,7 +121,7 @@ def test_threads_on_one_detector_agree_with_sequential_calls():
     # compared on real content, not on two empty lists.
     from lightproto.imageio import read_image
 
-    det = Detector.load("default")
+    det = Detector.load("default", min_score=0.0)  # every candidate: more content to compare
     image = read_image(EXAMPLE_IMAGE)
     ref = det(image, EXAMPLE_CAMERA)
     assert len(ref) >= 2

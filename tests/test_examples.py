@@ -48,8 +48,9 @@ def test_evaluate_real275_example_oracle(tmp_path, flag):
 
 
 def test_default_detect_on_shipped_example_image():
-    # The README picture: the default model finds the bottle and the large can of 0003 (among others),
-    # each at its ground-truth object's place in the image.
+    # The README picture: among every candidate (min_score 0) the default model finds the bottle
+    # and the large can of 0003, each at its ground-truth object's place in the image; with its
+    # default min_score (0.5, calibrated probabilities) it keeps the bottle, at the same place.
     import numpy as np
 
     from lightproto import detect
@@ -57,18 +58,23 @@ def test_default_detect_on_shipped_example_image():
 
     ds = NOCSDataset(EXAMPLES / "data" / "synthnocs", split="demo")
     sample = next(s for s in ds if s.path.endswith("0003"))
-    dets = detect(sample.image, sample.camera)
-    assert [d.score for d in dets] == sorted((d.score for d in dets), reverse=True)
-    for d in dets:
-        assert 0.0 <= d.score <= 1.0 and np.isfinite(d.translation).all() and d.size.shape == (3,)
+    candidates = detect(sample.image, sample.camera, min_score=0.0)
+    kept = detect(sample.image, sample.camera)
+    for dets in (candidates, kept):
+        assert [d.score for d in dets] == sorted((d.score for d in dets), reverse=True)
+        for d in dets:
+            assert 0.0 <= d.score <= 1.0 and np.isfinite(d.translation).all() and d.size.shape == (3,)
+    assert all(d.score >= 0.5 for d in kept) and len(kept) < len(candidates)
     K = sample.camera.K
 
     def centre_px(t):
         return (K @ t)[:2] / t[2]
 
-    for category in ("bottle", "can"):
-        truth = [centre_px(t) for c, t in zip(sample.categories, sample.translations, strict=True) if c == category]
-        found = [d for d in dets if d.category == category]
-        assert found, f"no {category} in {[d.category for d in dets]}"
-        best = min(float(np.linalg.norm(centre_px(d.translation) - g)) for d in found for g in truth)
-        assert best < 20.0, (category, best)  # px, in a 640x480 image
+    for dets, categories in ((candidates, ("bottle", "can")), (kept, ("bottle",))):
+        for category in categories:
+            truth = [centre_px(t) for c, t in zip(sample.categories, sample.translations, strict=True)
+                     if c == category]
+            found = [d for d in dets if d.category == category]
+            assert found, f"no {category} in {[d.category for d in dets]}"
+            best = min(float(np.linalg.norm(centre_px(d.translation) - g)) for d in found for g in truth)
+            assert best < 20.0, (category, best)  # px, in a 640x480 image

@@ -89,7 +89,7 @@ def test_detector_on_a_phone_photo_path_matches_the_full_decode(tmp_path):
     from lightproto.detector import default_detector
 
     path, _ = _photo(tmp_path, size=(4032, 3024))
-    det = default_detector()
+    det = default_detector().with_options(min_score=0.0, calibrated_scores=False)  # raw scores, as pinned below
     reduced = det(path)
     full = det(read_image(path), camera_from_exif(path))
     a, b = reduced[0], full[0]
