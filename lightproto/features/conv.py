@@ -82,18 +82,32 @@ class ConvOptions:
     seed: int = 0
 
     def __post_init__(self) -> None:
-        check_height_width("input_size", self.input_size)
-        if min(self.input_size) < 32:
-            raise InputError(f"input_size must be at least 32 x 32, got {tuple(self.input_size)}")
-        for name in ("fpn_dim", "head_dim", "feature_dim"):
-            check_range(name, getattr(self, name), 1, None, integer=True)
+        check_decoder_fields(self)
         for name, low in (("widths", 1), ("depths", 0)):
             v = getattr(self, name)
             if len(v) != 4 or any(isinstance(e, bool) or not isinstance(e, int) or e < low for e in v):
                 raise InputError(f"{name} must be 4 integers >= {low}, got {list(v)}")
-        check_choice("output_stride", self.output_stride, (4, 8))
-        check_choice("norm", self.norm, ("group", "batch"))
-        check_range("seed", self.seed, 0, None, integer=True)
+
+
+def check_decoder_fields(options: object) -> None:
+    """Validate the fields every FPN-decoder backend's options share (``conv``, ``mobilenet``).
+
+    ``input_size`` (H, W) of at least 32 x 32, positive ``fpn_dim`` / ``head_dim`` /
+    ``feature_dim``, ``output_stride`` 4 or 8, ``norm`` "group" or "batch" and a
+    non-negative ``seed``.
+
+    Raises:
+        InputError: naming the first field that is out of range.
+    """
+    size = options.input_size
+    check_height_width("input_size", size)
+    if min(size) < 32:
+        raise InputError(f"input_size must be at least 32 x 32, got {tuple(size)}")
+    for name in ("fpn_dim", "head_dim", "feature_dim"):
+        check_range(name, getattr(options, name), 1, None, integer=True)
+    check_choice("output_stride", options.output_stride, (4, 8))
+    check_choice("norm", options.norm, ("group", "batch"))
+    check_range("seed", options.seed, 0, None, integer=True)
 
 
 def _norm(kind: str, c: int) -> nn.GroupNorm | nn.BatchNorm2d:

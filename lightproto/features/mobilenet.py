@@ -62,9 +62,9 @@ from torch import nn
 
 from ..errors import InputError, ModelError
 from ..types import FeatureMaps
-from ..validation import check_bool, check_choice, check_height_width, check_range
+from ..validation import check_bool, check_choice, check_range
 from .base import FeatureBackend, normalize_features, seeded
-from .conv import _Head, _upsample2
+from .conv import _Head, _upsample2, check_decoder_fields
 
 __all__ = [
     "MobilenetOptions",
@@ -457,10 +457,8 @@ class MobilenetOptions:
     seed: int = 0
 
     def __post_init__(self) -> None:
-        check_height_width("input_size", self.input_size)
+        check_decoder_fields(self)
         object.__setattr__(self, "input_size", tuple(int(v) for v in self.input_size))
-        if min(self.input_size) < 32:
-            raise InputError(f"input_size must be at least 32 x 32, got {tuple(self.input_size)}")
         check_choice("trunk_weights", self.trunk_weights, _WEIGHTS)
         check_choice("padding", self.padding, _PADDINGS)
         if self.padding == "auto":
@@ -471,11 +469,6 @@ class MobilenetOptions:
         check_range("adapter_blocks", self.adapter_blocks, 0, _N_FEATURES, integer=True)
         if self.adapter_rank > 0 and self.adapter_blocks == 0:
             raise InputError(f"adapter_blocks must be >= 1 with adapter_rank {self.adapter_rank}, got 0")
-        for name in ("fpn_dim", "head_dim", "feature_dim"):
-            check_range(name, getattr(self, name), 1, None, integer=True)
-        check_choice("output_stride", self.output_stride, (4, 8))
-        check_choice("norm", self.norm, ("group", "batch"))
-        check_range("seed", self.seed, 0, None, integer=True)
 
 
 class _Adapter(nn.Module):
