@@ -33,10 +33,13 @@ def main() -> None:
     parser.add_argument("--max-instances", type=int, default=8)
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--seed", type=int, default=2024)
+    parser.add_argument("--min-score", type=float, default=None,
+                        help="override the model's min_score (0 keeps every hypothesis, as the per-detection fit wants)")
     args = parser.parse_args()
 
     torch.set_num_threads(args.threads)
-    det = Detector.load(args.model, solver=args.solver, threads=args.threads)
+    overrides = {} if args.min_score is None else {"min_score": args.min_score}
+    det = Detector.load(args.model, solver=args.solver, threads=args.threads, **overrides)
     print(f"lightproto detect benchmark: model {args.model}, backend {det.backend.name} "
           f"{det.backend.input_size[1]}x{det.backend.input_size[0]} stride {det.backend.stride}, solver {args.solver}, "
           f"{args.threads} torch threads, {platform.processor() or platform.machine()}")
@@ -49,7 +52,7 @@ def main() -> None:
     header = f"{'inst':>4} {'n':>3} {'median':>8} {'p90':>8} " + " ".join(f"{s:>9}" for s in STAGES) + f" {'dets':>5}"
     print("\nms per image (median over images; stages are medians too)")
     print(header)
-    all_totals, all_dets = [], []
+    all_totals, all_dets, all_inst = [], [], []
     for k, imgs in scenes.items():
         totals, stages, ndet = [], {s: [] for s in STAGES}, []
         for sc in imgs:
@@ -62,13 +65,17 @@ def main() -> None:
             ndet.append(len(dets))
         all_totals += totals
         all_dets += ndet
+        all_inst += [k] * len(imgs)
         ms = lambda x, q=50: 1000 * float(np.percentile(x, q))  # noqa: E731
         print(f"{k:>4} {len(imgs):>3} {ms(totals):>8.0f} {ms(totals, 90):>8.0f} "
               + " ".join(f"{ms(stages[s]):>9.0f}" for s in STAGES) + f" {np.mean(ndet):>5.1f}")
     print(f"\nall: median {1000 * np.median(all_totals):.0f} ms, p90 {1000 * np.percentile(all_totals, 90):.0f} ms "
           f"over {len(all_totals)} images")
-    slope, fixed = np.polyfit(np.asarray(all_dets, float), 1000 * np.asarray(all_totals), 1)
-    print(f"least-squares fit: {fixed:.0f} ms + {slope:.1f} ms per detection")
+    totals_ms = 1000 * np.asarray(all_totals)
+    slope, fixed = np.polyfit(np.asarray(all_dets, float), totals_ms, 1)
+    print(f"least-squares fit: {fixed:.0f} ms + {slope:.1f} ms per detection (min_score {det.options.min_score:g})")
+    slope, fixed = np.polyfit(np.asarray(all_inst, float), totals_ms, 1)
+    print(f"least-squares fit: {fixed:.0f} ms + {slope:.1f} ms per instance in the image")
 
 
 if __name__ == "__main__":

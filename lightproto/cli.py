@@ -12,8 +12,10 @@ stderr and exit code 2; a traceback means a bug.
 from __future__ import annotations
 
 import argparse
+import atexit
 import importlib
 import logging
+import os
 import sys
 from collections.abc import Sequence
 from types import ModuleType
@@ -21,7 +23,7 @@ from types import ModuleType
 from . import __version__
 from .errors import LightprotoError
 
-__all__ = ["main", "build_parser", "COMMANDS"]
+__all__ = ["main", "console_main", "build_parser", "COMMANDS"]
 
 #: Subcommand name -> module under lightproto.commands (present ones only are listed).
 COMMANDS: dict[str, str] = {
@@ -80,5 +82,26 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 130
 
 
+def console_main() -> None:
+    """The ``lightproto`` console script: :func:`main`, then an exit without the interpreter's teardown.
+
+    Once the command has returned, its files are closed (the commands write them
+    atomically) and its output is flushed here, the ``atexit`` handlers run as in a normal
+    exit (logging, multiprocessing and temporary-directory clean-up), and then the process
+    ends with ``os._exit``. What that skips is the module teardown of torch, OpenCV and
+    their thread pools: 0.4-0.5 s of a 2.6-2.9 s ``lightproto detect IMAGE``, spent after
+    the answer was printed (``benchmarks/cold_start.py``). :func:`main` itself returns
+    normally, for programs and tests that call it.
+    """
+    code = main()
+    try:
+        sys.stdout.flush()
+        sys.stderr.flush()
+    except (OSError, ValueError):  # a closed or broken pipe: the normal exit would fail the same way
+        code = code or 1
+    atexit._run_exitfuncs()
+    os._exit(code)
+
+
 if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())
+    console_main()

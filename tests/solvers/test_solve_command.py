@@ -77,3 +77,26 @@ def test_example_reads_user_npz(tmp_path, scene):
     )
     assert out.returncode == 0, out.stderr
     assert "2 instance(s) recovered" in out.stdout
+
+
+def test_console_script_exit_keeps_output_files_and_exit_code(tmp_path, scene):
+    """The console entry point ends with os._exit: output flushed, files complete, atexit run, code kept."""
+    f = tmp_path / "mine.npz"
+    np.savez(f, points2d=scene.points2d, points3d=scene.points3d, K=scene.K)
+    program = (
+        "import atexit, sys\n"
+        "from lightproto.cli import console_main\n"
+        "atexit.register(lambda: print('atexit ran', file=sys.stderr))\n"
+        "sys.argv = ['lightproto'] + sys.argv[1:]\n"
+        "console_main()\n"
+    )
+    out_json = tmp_path / "out.json"
+    ok = subprocess.run([sys.executable, "-c", program, "solve", str(f), "--json", str(out_json)],
+                        capture_output=True, text=True, timeout=120)
+    assert ok.returncode == 0, ok.stderr
+    assert "2 instance(s)" in ok.stdout and "atexit ran" in ok.stderr
+    assert len(json.loads(out_json.read_text())) == 2
+    bad = subprocess.run([sys.executable, "-c", program, "solve", str(tmp_path / "missing.npz")],
+                         capture_output=True, text=True, timeout=120)
+    assert bad.returncode == 2
+    assert "error: file must be an existing .npz file" in bad.stderr and "atexit ran" in bad.stderr
