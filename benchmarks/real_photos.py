@@ -21,7 +21,10 @@ view, and the detector its default options unless ``--set`` overrides one. The t
   72 x 55 pixels, so a looser IoU than the mug's);
 * at most one detection in all on the photos without the six categories.
 
-``--out DIR`` writes one overlay per photo (``viz.draw_detections``) for a gallery.
+``--out DIR`` writes one overlay per photo (``viz.draw_detections``); ``--gallery FILE`` writes
+the README's gallery: the overlays of the coffee cup, the camera and two photos without any of
+the six (``astronaut`` and ``stuff.jpg``, fixed in advance), 2 x 2, each captioned with what
+it shows and what was found.
 """
 
 from __future__ import annotations
@@ -34,6 +37,8 @@ from pathlib import Path
 
 import numpy as np
 
+import cv2
+
 from lightproto import Camera
 from lightproto.detector import Detector, _image_box, box_iou
 
@@ -42,6 +47,8 @@ from lightproto.detector import Detector, _image_box, box_iou
 COFFEE_CUP_BOX = (172.0, 18.0, 412.0, 305.0)
 CAMERA_BOX = (255.0, 137.0, 327.0, 192.0)
 OPENCV_SAMPLES = "/usr/share/doc/opencv-doc/examples/data"
+#: The photos of the gallery, in reading order.
+GALLERY = ("skimage coffee", "skimage camera", "skimage astronaut", "opencv stuff.jpg")
 
 
 @dataclass(frozen=True)
@@ -112,6 +119,7 @@ def main() -> None:
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="a detector option (JSON)")
     parser.add_argument("--opencv-samples", type=Path, default=Path(OPENCV_SAMPLES))
     parser.add_argument("--out", type=Path, default=None, help="write overlays here")
+    parser.add_argument("--gallery", type=Path, default=None, help="write the 2 x 2 gallery image here (.jpg)")
     args = parser.parse_args()
 
     det = Detector.load(args.model, **_parse_set(args.set))
@@ -120,6 +128,7 @@ def main() -> None:
     print(f"\n{'photo':<20} {'shows':<7} {'detections (category score [IoU with its box])':<60}")
     negatives, negative_photos, positives = 0, 0, {}
     missing = []
+    tiles: dict[str, np.ndarray] = {}
     for photo in photos(args.opencv_samples):
         try:
             image = photo.load()
@@ -145,13 +154,18 @@ def main() -> None:
             negative_photos += 1
         else:
             positives[photo.category] = (any(d.category == photo.category for d in dets), best_iou)
-        if args.out is not None:
+        if args.out is not None or (args.gallery is not None and photo.name in GALLERY):
             from lightproto.imageio import write_image
             from lightproto.viz import draw_detections
 
-            args.out.mkdir(parents=True, exist_ok=True)
-            write_image(args.out / (photo.name.split()[-1].split(".")[0] + "_overlay.png"),
-                        draw_detections(image, dets, cam))
+            overlay = draw_detections(image, dets, cam)
+            if args.out is not None:
+                args.out.mkdir(parents=True, exist_ok=True)
+                write_image(args.out / (photo.name.split()[-1].split(".")[0] + "_overlay.png"), overlay)
+            if photo.name in GALLERY:
+                found = ", ".join(f"{d.category} {d.score:.2f}" for d in dets) or "nothing"
+                tiles[photo.name] = _caption(overlay, f"{photo.name.split()[-1]} ({photo.category or 'none of the six'})",
+                                             f"found: {found}")
     print("\ntargets")
     if "mug" in positives:
         found, iou = positives["mug"]
@@ -165,6 +179,26 @@ def main() -> None:
           f"(target <= 1): {'yes' if negatives <= 1 else 'no'}")
     for m in missing:
         print(f"  left out: {m}")
+    if args.gallery is not None:
+        from lightproto.imageio import write_image
+
+        rows = [np.hstack([tiles[n] for n in GALLERY[i : i + 2] if n in tiles]) for i in (0, 2)]
+        rows = [r for r in rows if r.size]
+        if rows:
+            width = max(r.shape[1] for r in rows)
+            rows = [np.pad(r, ((0, 0), (0, width - r.shape[1]), (0, 0)), constant_values=255) for r in rows]
+            write_image(args.gallery, np.vstack(rows), jpeg_quality=85)
+            print(f"  gallery: {args.gallery}")
+
+
+def _caption(overlay: np.ndarray, title: str, found: str, height: int = 300) -> np.ndarray:
+    """The overlay scaled to ``height`` px with two caption lines below it, on white."""
+    h, w = overlay.shape[:2]
+    tile = cv2.resize(overlay, (round(w * height / h), height), interpolation=cv2.INTER_AREA)
+    band = np.full((46, tile.shape[1], 3), 255, np.uint8)
+    for i, text in enumerate((title, found)):
+        cv2.putText(band, text, (6, 18 + 20 * i), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
+    return np.pad(np.vstack([tile, band]), ((4, 4), (4, 4), (0, 0)), constant_values=255)
 
 
 if __name__ == "__main__":

@@ -13,12 +13,18 @@ loop and of ``detect_many`` are printed side by side (same frames, same results)
 from __future__ import annotations
 
 import argparse
+import os
 import time
 from pathlib import Path
 
-import numpy as np
+# Before torch loads (it reads this once): OpenMP threads that sleep when idle instead of
+# spinning. An app that runs the backend in one thread and the solvers in another, as
+# detect_many does, needs the second core free while the first waits between layers.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
-from lightproto import Camera, Detector
+import numpy as np  # noqa: E402
+
+from lightproto import Camera, Detector  # noqa: E402
 from lightproto.imageio import read_image
 
 EXAMPLES = Path(__file__).resolve().parent / "data" / "synthnocs" / "demo" / "00000"

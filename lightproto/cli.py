@@ -92,7 +92,15 @@ def console_main() -> None:
     their thread pools: 0.4-0.5 s of a 2.6-2.9 s ``lightproto detect IMAGE``, spent after
     the answer was printed (``benchmarks/cold_start.py``). :func:`main` itself returns
     normally, for programs and tests that call it.
+
+    Before any command runs (so before torch loads), ``OMP_WAIT_POLICY`` defaults to
+    ``PASSIVE`` unless the environment sets it. Torch's OpenMP threads otherwise spin after
+    each layer, and on a 2-core machine that spinning takes the core from the solver thread
+    that ``lightproto detect FOLDER`` runs beside the next image's features
+    (``Detector.detect_many``): the overlap gave 1.14x the images per second of a plain loop
+    with spinning threads and 1.52x with passive ones (README, "Speed").
     """
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     code = main()
     try:
         sys.stdout.flush()

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -86,17 +87,20 @@ def test_console_script_exit_keeps_output_files_and_exit_code(tmp_path, scene):
     program = (
         "import atexit, sys\n"
         "from lightproto.cli import console_main\n"
-        "atexit.register(lambda: print('atexit ran', file=sys.stderr))\n"
+        "import os\n"
+        "atexit.register(lambda: print('atexit ran', os.environ.get('OMP_WAIT_POLICY'), file=sys.stderr))\n"
         "sys.argv = ['lightproto'] + sys.argv[1:]\n"
         "console_main()\n"
     )
     out_json = tmp_path / "out.json"
+    env = {k: v for k, v in os.environ.items() if k != "OMP_WAIT_POLICY"}
     ok = subprocess.run([sys.executable, "-c", program, "solve", str(f), "--json", str(out_json)],
-                        capture_output=True, text=True, timeout=120)
+                        capture_output=True, text=True, timeout=120, env=env)
     assert ok.returncode == 0, ok.stderr
-    assert "2 instance(s)" in ok.stdout and "atexit ran" in ok.stderr
+    assert "2 instance(s)" in ok.stdout and "atexit ran PASSIVE" in ok.stderr  # the default it sets
     assert len(json.loads(out_json.read_text())) == 2
     bad = subprocess.run([sys.executable, "-c", program, "solve", str(tmp_path / "missing.npz")],
-                         capture_output=True, text=True, timeout=120)
+                         capture_output=True, text=True, timeout=120, env={**env, "OMP_WAIT_POLICY": "ACTIVE"})
     assert bad.returncode == 2
-    assert "error: file must be an existing .npz file" in bad.stderr and "atexit ran" in bad.stderr
+    assert "error: file must be an existing .npz file" in bad.stderr
+    assert "atexit ran ACTIVE" in bad.stderr  # a user's own setting is kept
