@@ -107,7 +107,7 @@ def console_main() -> None:
         sys.stderr.flush()
     except (OSError, ValueError):  # a closed or broken pipe: the normal exit would fail the same way
         code = code or 1
-    atexit._run_exitfuncs()
+    atexit._run_exitfuncs()  # Python has no public call for "run the exit handlers now"
     os._exit(code)
 
 

@@ -97,6 +97,18 @@ def test_the_shipped_default_is_calibrated_and_drops_what_is_probably_wrong(samp
     assert len(everything) > len(dets)
 
 
+def test_the_shipped_mobilenet_model_loads_by_name_and_detects(sample):
+    from lightproto.detector.model import SHIPPED_MODELS, model_path
+
+    assert model_path("mobilenet") == SHIPPED_MODELS["mobilenet"] and model_path("mobilenet").is_file()
+    det = Detector.load("mobilenet")
+    assert det.backend.name == "mobilenet" and det.backend.config["trunk_weights"] == "oidv4"
+    assert det.score_calibration is not None and det.options.min_score == 0.5
+    assert det.categories == Detector.load("default").categories
+    everything = det.with_options(min_score=0.0)(sample.image, sample.camera)
+    assert everything and all(0.0 < d.score < 1.0 for d in everything)
+
+
 def test_evaluation_ignores_min_score(raw_detector):
     from lightproto.evaluation import predict_records
 

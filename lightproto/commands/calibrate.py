@@ -26,7 +26,7 @@ DEFAULT_THRESHOLDS = "0.2,0.25,0.3,0.35,0.4,0.5,0.6,0.7"
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """Arguments of ``lightproto calibrate``."""
-    p.add_argument("--model", default="default", help="'default' or a model file")
+    p.add_argument("--model", default="default", help="a shipped model ('default', 'mobilenet') or a model file")
     p.add_argument("--data", metavar="DIR", help="NOCS-format dataset holding the validation split for t2")
     p.add_argument("--split", help="subset folder of --data holding validation images (e.g. val); "
                    "never the test split")
@@ -61,7 +61,8 @@ def _parse_thresholds(text: str) -> tuple[float, ...]:
 
 def run(args: argparse.Namespace) -> int:
     """Calibrate t2 and/or the scores, print the tables, write the calibrated model."""
-    from ..detector import DEFAULT_MODEL, Detector
+    from ..detector import Detector
+    from ..detector.model import model_path
     from ..errors import InputError
     from ..modelfile import load_model_file, save_model_file
 
@@ -75,7 +76,7 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"--min-score must be in [0, 1], got {args.min_score}")
     overrides = {} if args.threads is None else {"threads": args.threads}
     detector = Detector.load(args.model, **overrides)
-    mf = load_model_file(DEFAULT_MODEL if str(args.model) == "default" else args.model)
+    mf = load_model_file(model_path(args.model))
     summary: dict[str, object] = {"model": str(args.out)}
     if args.data is not None:
         best, table, images = _calibrate_threshold(detector, args)

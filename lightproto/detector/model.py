@@ -17,12 +17,17 @@ from typing import Any
 from ..errors import InputError, ModelError
 from .options import DetectorOptions
 
-__all__ = ["DEFAULT_MODEL", "MAX_INPUT_SIDE", "ModelParts", "load_model"]
+__all__ = ["DEFAULT_MODEL", "MAX_INPUT_SIDE", "SHIPPED_MODELS", "ModelParts", "load_model", "model_path"]
 
 log = logging.getLogger(__name__)
 
 #: Path of the shipped default model file.
 DEFAULT_MODEL = Path(__file__).resolve().parents[1] / "models" / "default.pt"
+
+#: The model files that ship with lightproto, by name: ``default`` (the ``conv`` backend,
+#: fastest, best on SynthNOCS) and ``mobilenet`` (the frozen MobileNetV2 trunk pretrained on
+#: Open Images: fewer false detections on real photos, 1.5x slower; README, "Real photos").
+SHIPPED_MODELS: dict[str, Path] = {"default": DEFAULT_MODEL, "mobilenet": DEFAULT_MODEL.with_name("mobilenet.pt")}
 
 #: Longest side in pixels of a model file's backend input size (``input_size``); a
 #: 4096 x 4096 input already needs gigabytes of activations.
@@ -48,11 +53,22 @@ class ModelParts:
     meta: dict[str, Any]
 
 
+def model_path(model: str | os.PathLike[str]) -> Path:
+    """The file of a shipped model's name (:data:`SHIPPED_MODELS`), or ``model`` itself as a path.
+
+    Example:
+        >>> model_path("mobilenet").name, model_path("runs/mine.pt").name
+        ('mobilenet.pt', 'mine.pt')
+    """
+    return SHIPPED_MODELS.get(str(model), Path(model))
+
+
 def load_model(model: str | os.PathLike[str] = "default") -> ModelParts:
     """Read a model file and rebuild its backend, prototype bank and inference defaults.
 
     Args:
-        model: ``"default"`` (the shipped model) or a path to a ``.pt`` model file.
+        model: a shipped model's name (``"default"``, ``"mobilenet"``: :data:`SHIPPED_MODELS`)
+            or a path to a ``.pt`` model file.
 
     Raises:
         ModelError: if the file is missing, not a lightproto model, or holds a backend,
@@ -62,7 +78,7 @@ def load_model(model: str | os.PathLike[str] = "default") -> ModelParts:
     from ..modelfile import load_model_file
     from ..prototypes import PrototypeBank
 
-    path = DEFAULT_MODEL if str(model) == "default" else Path(model)
+    path = model_path(model)
     mf = load_model_file(path)
     _check_input_size(mf.backend_config.get("input_size"), path)
     try:
