@@ -23,7 +23,6 @@ from which the views per image follow.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import os
 import sys
 
@@ -34,6 +33,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."
 
 from lightproto.data import NOCSDataset  # noqa: E402
 from lightproto.detector.model import load_model  # noqa: E402
+from lightproto.features.base import options_from_dict  # noqa: E402
 from lightproto.training.config import TrainConfig  # noqa: E402
 from lightproto.training.data import annotate, parse_dataset_spec  # noqa: E402
 from lightproto.training.objective import compute_losses  # noqa: E402
@@ -52,14 +52,20 @@ def _views_per_image(tc: dict, data_dir: str) -> dict[str, float]:
     return {spec: float(draws * wi / n) for spec, wi, n in zip(specs, w, sizes, strict=True)}
 
 
-def split_losses(parts, config: TrainConfig, spec: str, images: int, batch: int) -> dict[str, float]:
+def bank_tensors(bank) -> tuple[torch.nn.Parameter, torch.Tensor, torch.Tensor]:
+    """The vertex features, valid slots and vertices of a prototype bank, as the objective takes them."""
+    vf = torch.nn.Parameter(torch.from_numpy(np.asarray(bank.features, dtype=np.float32).copy()), requires_grad=False)
+    valid = torch.from_numpy(np.asarray(bank.valid).copy())
+    verts = torch.from_numpy(np.asarray(bank.vertices_padded, dtype=np.float32).copy())
+    return vf, valid, verts
+
+
+def split_losses(parts, tensors, config: TrainConfig, spec: str, images: int, batch: int) -> dict[str, float]:
     """Mean loss terms of the model's objective over the first ``images`` images of ``spec``."""
     root, split = parse_dataset_spec(spec)
     ds = NOCSDataset(root, split)
     backend, bank = parts.backend, parts.bank
-    vf = torch.nn.Parameter(torch.from_numpy(np.asarray(bank.features, dtype=np.float32).copy()), requires_grad=False)
-    valid = torch.from_numpy(np.asarray(bank.valid).copy())
-    verts = torch.from_numpy(np.asarray(bank.vertices_padded, dtype=np.float32).copy())
+    vf, valid, verts = tensors
     backend.eval()
     sums: dict[str, float] = {}
     n = min(images, len(ds))
@@ -87,9 +93,7 @@ def main() -> None:
     tc = parts.meta.get("train_config")
     if tc is None:
         sys.exit(f"{args.model}: no train_config in the model file's meta")
-    # fields of older model files that TrainConfig no longer has are dropped; lists were tuples
-    known = {f.name for f in dataclasses.fields(TrainConfig)}
-    config = TrainConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in tc.items() if k in known})
+    config = options_from_dict(TrainConfig, tc, "train_config")
     print(f"model {args.model}: backend {parts.backend.name}, trained {tc['iterations']} it x batch {tc['batch_size']}"
           f" on {tc['data']} (weights {tc.get('weights')}), targets {tc.get('targets')}")
     try:
@@ -98,9 +102,10 @@ def main() -> None:
     except Exception as exc:  # a dataset of the run is not on this machine: the views are unknown
         print(f"expected training views per image: unknown ({exc})")
     rows = []
+    tensors = bank_tensors(parts.bank)
     for item in args.split:
         name, _, spec = item.partition("=")
-        rows.append((name, spec, split_losses(parts, config, spec, args.images, args.batch)))
+        rows.append((name, spec, split_losses(parts, tensors, config, spec, args.images, args.batch)))
     keys = [k for k in rows[0][2] if k != "loss"] + ["loss"]
     print(f"\n| split | data | images | " + " | ".join(keys) + " | loss - first |")
     print("|---|---|---|" + "---|" * (len(keys) + 1))

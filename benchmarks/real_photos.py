@@ -159,12 +159,13 @@ def main() -> None:
             from lightproto.viz import draw_detections
 
             overlay = draw_detections(image, dets, cam)
+            file_name = photo.name.split()[-1]  # "skimage coffee" -> "coffee"
             if args.out is not None:
                 args.out.mkdir(parents=True, exist_ok=True)
-                write_image(args.out / (photo.name.split()[-1].split(".")[0] + "_overlay.png"), overlay)
+                write_image(args.out / (file_name.split(".")[0] + "_overlay.png"), overlay)
             if photo.name in GALLERY:
                 found = ", ".join(f"{d.category} {d.score:.2f}" for d in dets) or "nothing"
-                tiles[photo.name] = _caption(overlay, f"{photo.name.split()[-1]} ({photo.category or 'none of the six'})",
+                tiles[photo.name] = _caption(overlay, f"{file_name} ({photo.category or 'none of the six'})",
                                              f"found: {found}")
     print("\ntargets")
     if "mug" in positives:
