@@ -114,6 +114,35 @@ def test_train_init_from_a_model_file_fine_tunes_it(scenes, tmp_path):
     assert max(float((sa[k].float() - sb[k].float()).abs().max()) for k in sa) < 0.1  # from a's weights
 
 
+def test_init_trainable_fine_tunes_the_chosen_trunk_entries_of_a_frozen_trunk_model(scenes, tmp_path):
+    mobilenet = {"trunk_weights": None, "input_size": [64, 96], "fpn_dim": 8, "head_dim": 8, "feature_dim": 8}
+    first = train(_config(scenes, iterations=1, backend="mobilenet", backend_config=mobilenet),
+                  tmp_path / "a", progress=False)
+    a = Detector.load(first)
+    assert a.backend.config["finetune_blocks"] == 0
+    tuned = train(_config(scenes, iterations=2, init_from=str(first), init_trainable={"finetune_blocks": 2}),
+                  tmp_path / "b", progress=False)
+    b = Detector.load(tuned)
+    assert b.backend.config["finetune_blocks"] == 2
+    assert {k: v for k, v in b.backend.config.items() if k != "finetune_blocks"} == {
+        k: v for k, v in a.backend.config.items() if k != "finetune_blocks"}
+    sa, sb = a.backend.state_dict(), b.backend.state_dict()
+    n = len(b.backend.trunk.features)
+    changed = {k for k in sa if not torch.equal(sa[k], sb[k])}
+    tail = (f"trunk.features.{n - 2}.", f"trunk.features.{n - 1}.")
+    assert any(k.startswith(tail) for k in changed)  # the two last entries trained
+    assert not any(k.startswith("trunk.") and not k.startswith(tail) for k in changed)  # the rest stayed
+    # What may change is only what trains, and only when starting from a model file.
+    with pytest.raises(InputError, match=r"init_trainable may only set \['finetune_blocks'\]"):
+        train(_config(scenes, iterations=1, init_from=str(first), init_trainable={"fpn_dim": 16}),
+              tmp_path / "c", progress=False)
+    with pytest.raises(InputError, match=r"init_trainable may only set \[\]"):
+        train(_config(scenes, iterations=1, init_from="default", init_trainable={"finetune_blocks": 2}),
+              tmp_path / "d", progress=False)
+    with pytest.raises(InputError, match="init_trainable needs init_from"):
+        _config(scenes, init_trainable={"finetune_blocks": 2})
+
+
 def test_validation_during_training_logs_metrics_at_the_best_threshold(scenes, tmp_path):
     import shutil
 
@@ -520,3 +549,20 @@ def test_fg_bce_weight_adds_the_foreground_bce_to_the_total(scenes):
                                rtol=1e-5, atol=1e-5)
     with pytest.raises(InputError, match="fg_bce_weight"):
         _config(scenes, fg_bce_weight=-1.0)
+
+
+def test_cli_init_trainable_is_json_and_needs_init_from(resumable, tmp_path, capsys):
+    from lightproto.cli import main
+
+    out, args = resumable
+    base = [*args[: args.index("--out") + 1], str(tmp_path / "run"), *args[args.index("--out") + 2 :]]
+    for extra, message in (
+        (["--init-trainable", "{finetune_blocks: 2}"], "--init-trainable must be JSON"),
+        (["--init-trainable", '{"finetune_blocks": 2}'], "init_trainable needs init_from"),
+        (["--init-from", str(out / "model.pt"), "--init-trainable", '{"norm": "batch"}'],
+         "init_trainable may only set []"),
+    ):
+        capsys.readouterr()
+        code = main([*base, *extra])
+        err = capsys.readouterr().err.strip().splitlines()
+        assert code == 2 and len(err) == 1 and message in err[0], err

@@ -48,6 +48,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.pt")
     p.add_argument("--init-from", default=None, metavar="MODEL",
                    help="start from a model file's weights and vertex features ('default' or a path): fine-tuning")
+    p.add_argument("--init-trainable", default=None, metavar="JSON",
+                   help="with --init-from: change what trains in the model's backend, e.g. "
+                   "'{\"finetune_blocks\": 6}' to fine-tune the last six trunk entries of a mobilenet model")
     p.add_argument("--device", default="cpu", metavar="DEVICE",
                    help="where the step runs: cpu (default), cuda or cuda:N; the files written hold CPU tensors, "
                    "and --resume may change it")
@@ -70,6 +73,10 @@ def run(args: argparse.Namespace) -> int:
         backend_config = json.loads(args.backend_config)
     except json.JSONDecodeError as exc:
         raise InputError(f"--backend-config must be JSON, got {args.backend_config!r}: {exc}") from None
+    try:
+        init_trainable = {} if args.init_trainable is None else json.loads(args.init_trainable)
+    except json.JSONDecodeError as exc:
+        raise InputError(f"--init-trainable must be JSON, got {args.init_trainable!r}: {exc}") from None
     config = TrainConfig(
         data=tuple(args.data),
         weights=None if args.weights is None else tuple(args.weights),
@@ -98,6 +105,7 @@ def run(args: argparse.Namespace) -> int:
         val_every=args.val_every,
         val_images=args.val_images,
         init_from=args.init_from,
+        init_trainable=init_trainable,
         device=args.device,
         amp=args.amp,
         max_wall_s=None if args.max_minutes is None else 60.0 * args.max_minutes,

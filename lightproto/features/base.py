@@ -398,6 +398,7 @@ class FeatureBackend(nn.Module, metaclass=abc.ABCMeta):
         config: JSON-able dict, complete (``{"preset": ..., **fields}``);
             ``build_backend(name, config)`` rebuilds the same architecture.
         options: the frozen options dataclass the backend was built from.
+        trainable_fields: (class) config fields that only choose what trains.
         input_size: (H, W) pixels the backend computes on; other images are resized.
         stride: input pixels per output cell; the maps have ``(H // stride, W // stride)``
             cells and cell (i, j) is centred on input pixel
@@ -412,6 +413,10 @@ class FeatureBackend(nn.Module, metaclass=abc.ABCMeta):
     pixel_std: torch.Tensor
     presets: ClassVar[dict[str, dict[str, Any]]] = {}
     default_preset: ClassVar[str | None] = None
+    #: config fields that decide only which parameters train, not the architecture or the
+    #: forward pass: a trained model's backend may be rebuilt with other values and keep its
+    #: weights (``TrainConfig.init_trainable``).
+    trainable_fields: ClassVar[tuple[str, ...]] = ()
 
     def __init__(self, options: Any, preset: str | None = None) -> None:
         super().__init__()

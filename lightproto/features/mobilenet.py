@@ -515,6 +515,7 @@ class MobilenetBackend(FeatureBackend):
     name = "mobilenet"
     options_class = MobilenetOptions
     default_preset = "oidv4"
+    trainable_fields = ("finetune_blocks",)
     presets = {
         "oidv4": {},
         "oidv4-s8": dict(output_stride=8),

@@ -118,6 +118,11 @@ class TrainConfig:
         init_from: a model file (or "default") whose backend weights and vertex features
             start the training (fine-tuning on your own data); its backend configuration and
             prototypes replace ``backend``, ``backend_config`` and ``n_vertices``.
+        init_trainable: with ``init_from``, fields of the model's backend configuration to
+            change that decide only which of its parameters train, not its architecture: the
+            backend's ``trainable_fields`` (``mobilenet``: ``finetune_blocks``), e.g.
+            ``{"finetune_blocks": 6}`` to fine-tune the trunk's last six entries of a model
+            trained with a frozen trunk. Any other key is an ``InputError``.
     """
 
     data: tuple[str, ...]
@@ -150,6 +155,7 @@ class TrainConfig:
     val_images: int = 50
     inference: dict[str, Any] = field(default_factory=dict)
     init_from: str | None = None
+    init_trainable: dict[str, Any] = field(default_factory=dict)
     device: str = "cpu"
     amp: bool = False
     max_wall_s: float | None = None
@@ -191,6 +197,10 @@ class TrainConfig:
             raise InputError(f"amp must be True or False, got {self.amp!r}")
         if self.max_wall_s is not None:
             check_range("max_wall_s", self.max_wall_s, 0.0, None, low_open=True)
+        if not isinstance(self.init_trainable, dict):
+            raise InputError(f"init_trainable must be a dict, got {type(self.init_trainable).__name__}")
+        if self.init_trainable and self.init_from is None:
+            raise InputError("init_trainable needs init_from: it changes what trains in a model file's backend")
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict of the fields."""

@@ -23,6 +23,7 @@ import torch
 from torch import nn
 
 from .._scoped import SharedSetting
+from ..errors import InputError
 from ..features.base import seeded
 from .checkpoint import load_checkpoint, save_checkpoint, to_host
 from .config import TrainConfig
@@ -174,7 +175,7 @@ def _train(config: TrainConfig, out: Path, resume: bool, progress: bool, stop_at
 
     datasets = open_datasets(config.data)
     if config.init_from is not None:
-        backend, bank = _initial_model(config.init_from)
+        backend, bank = _initial_model(config.init_from, config.init_trainable)
     else:
         backend = build_backend(config.backend, config.backend_config)
         bank = PrototypeBank.default(feature_dim=backend.feature_dim, seed=config.seed, n_vertices=config.n_vertices)
@@ -248,13 +249,31 @@ def _train(config: TrainConfig, out: Path, resume: bool, progress: bool, stop_at
     return model_path
 
 
-def _initial_model(path: str) -> tuple[Any, Any]:
+def _initial_model(path: str, trainable: dict[str, Any] | None = None) -> tuple[Any, Any]:
     """Backend and prototype bank of a model file, to start training from (fine-tuning).
 
     The model's own backend configuration and prototypes are used (``config.backend``,
     ``backend_config`` and ``n_vertices`` are ignored); the optimiser starts afresh.
+    ``trainable`` changes the backend's ``trainable_fields`` (which parameters train): the
+    backend is rebuilt with them and given the model's weights, all of them (strict).
+
+    Raises:
+        InputError: if ``trainable`` names a field outside the backend's ``trainable_fields``.
     """
     from ..detector import Detector
+    from ..features import build_backend
 
     detector = Detector.load(path)  # the one place that rebuilds a model file's backend and bank
-    return detector.backend, detector.bank
+    backend = detector.backend
+    if trainable:
+        allowed = tuple(type(backend).trainable_fields)
+        extra = sorted(set(trainable) - set(allowed))
+        if extra:
+            raise InputError(
+                f"init_trainable may only set {list(allowed)} for the {backend.name!r} backend "
+                f"(fields that change what trains, not the architecture), got {extra}"
+            )
+        rebuilt = build_backend(backend.name, {**backend.config, **trainable})
+        rebuilt.load_state_dict(backend.state_dict())
+        backend = rebuilt
+    return backend, detector.bank
