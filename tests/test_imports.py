@@ -53,3 +53,43 @@ def test_lightproto_solve_never_imports_torch(tmp_path):
     args = ["solve", str(f), "--json", str(tmp_path / "o.json")]
     code = f"from lightproto.cli import main\nassert main({args!r}) == 0"
     assert _loaded(_modules_after(code), ("torch", "lightproto.features", "lightproto.detector")) == []
+
+
+def test_solvers_import_scipy_on_first_use_or_in_the_background(tmp_path):
+    import numpy as np
+
+    from lightproto.testing import SceneOptions, make_scene
+
+    # Importing the solvers loads no scipy; an extraction imports what it needs itself.
+    assert _loaded(_modules_after("import lightproto.solvers"), ("scipy",)) == []
+    s = make_scene(1, SceneOptions(num_instances=(2, 2), shape_deviation=0.0))
+    f = tmp_path / "scene.npz"
+    np.savez(f, p2=s.points2d, p3=s.points3d, K=s.K)
+    code = (
+        "import sys, numpy as np\n"
+        "from lightproto.solvers import extract_instances\n"
+        "assert 'scipy' not in sys.modules\n"
+        f"z = np.load({str(f)!r})\n"
+        "assert len(extract_instances(z['p2'], z['p3'], z['K'])) == 2\n"
+    )
+    assert {"scipy.spatial", "scipy.sparse.csgraph"} <= set(_modules_after(code))
+    # The background import loads exactly the modules the extraction names, and joins.
+    code = (
+        "from lightproto.solvers.instances import SCIPY_MODULES, import_scipy_in_background\n"
+        "t = import_scipy_in_background()\n"
+        "t.join(120)\n"
+        "assert not t.is_alive() and t.daemon\n"
+    )
+    mods = _modules_after(code)
+    assert {"scipy.spatial", "scipy.sparse.csgraph"} <= set(mods)
+
+
+def test_detector_load_starts_the_scipy_import():
+    code = (
+        "import sys, threading\n"
+        "from lightproto.detector import Detector\n"
+        "assert 'scipy.spatial' not in sys.modules\n"
+        "d = Detector.load('default')\n"
+        "[t.join(120) for t in threading.enumerate() if t.name == 'lightproto-import-scipy']\n"
+    )
+    assert "scipy.spatial" in _modules_after(code)

@@ -172,6 +172,11 @@ class Detector:
             ModelError: if the file is missing or not a lightproto model.
             InputError: on an unknown or out-of-range override.
         """
+        from ..solvers.instances import import_scipy_in_background
+
+        # The solvers' scipy modules load beside the model and the first image's features
+        # (0.3-0.4 s of start-up otherwise spent before the first detection; issue 14).
+        import_scipy_in_background()
         parts = load_model(model)
         known = set(DetectorOptions.field_names())
         bad = sorted(set(overrides) - known)

@@ -54,16 +54,15 @@ References:
 
 from __future__ import annotations
 
+import importlib
 import logging
+import threading
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
 import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
-from scipy.spatial import cKDTree
 
 from ..errors import InputError
 from ..geometry import project_camera_points
@@ -86,9 +85,47 @@ __all__ = [
     "tanimoto",
     "truncated_preferences",
     "suppress_duplicates",
+    "SCIPY_MODULES",
+    "import_scipy_in_background",
 ]
 
 log = logging.getLogger(__name__)
+
+#: The scipy modules the extraction uses (k-d trees, sparse connected components). They are
+#: imported on first use, not with this module: together they take 0.3-0.4 s to import,
+#: most of the detector's start-up after torch (issue 14), and
+#: :func:`import_scipy_in_background` can overlap that with the model load and the first
+#: image's features.
+SCIPY_MODULES = ("scipy.spatial", "scipy.sparse.csgraph")
+
+
+def import_scipy_in_background() -> threading.Thread:
+    """Start importing :data:`SCIPY_MODULES` in a daemon thread and return the thread.
+
+    The extraction's first use of scipy then finds the modules loaded, or waits on
+    Python's import lock until they are, so calling this is always safe and never
+    needed for correctness. :meth:`lightproto.Detector.load` calls it: torch releases
+    the GIL in its kernels, so on two cores most of the import hides behind the model load
+    and the first image's forward pass. An import error is left for the first use to raise.
+    """
+
+    def work() -> None:
+        for name in SCIPY_MODULES:
+            try:
+                importlib.import_module(name)
+            except Exception:  # noqa: BLE001 - the extraction's own import raises it, with its traceback
+                return
+
+    thread = threading.Thread(target=work, name="lightproto-import-scipy", daemon=True)
+    thread.start()
+    return thread
+
+
+def _kdtree(points: F64) -> Any:
+    """``scipy.spatial.cKDTree(points)``, scipy imported on first use (:data:`SCIPY_MODULES`)."""
+    from scipy.spatial import cKDTree
+
+    return cKDTree(points)
 
 
 @dataclass(frozen=True)
@@ -235,7 +272,10 @@ def _dbscan(x: F64, eps: float, min_samples: int) -> NDArray[np.int64]:
     labels = np.full(n, -1, dtype=np.int64)
     if n == 0:
         return labels
-    pairs = cKDTree(x).query_pairs(eps, output_type="ndarray")
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    pairs = _kdtree(x).query_pairs(eps, output_type="ndarray")
     degree = np.bincount(pairs.ravel(), minlength=n) + 1
     core = degree >= min_samples
     if not core.any():
@@ -309,7 +349,7 @@ def _neighbourhood(p2: F64, p3: F64, o: ExtractOptions) -> tuple[float, NDArray[
     5-D (u, v, X, Y, Z) neighbourhood of Progressive-X, as a per-point test).
     """
     k = min(max(5, o.coherence_neighbors) + 1, len(p2))
-    d, nb = cKDTree(p2).query(p2, k=k)
+    d, nb = _kdtree(p2).query(p2, k=k)
     d = np.asarray(d).reshape(len(p2), -1)
     nb = np.asarray(nb).reshape(len(p2), -1)
     spacing = float(np.median(d[:, min(5, k - 1)]))
@@ -332,7 +372,7 @@ def _within(tree_pts: F64, query: F64, radius: float) -> NDArray[np.bool_]:
     """For each query point: is a tree point within ``radius``?"""
     if len(tree_pts) == 0 or len(query) == 0:
         return np.zeros(len(query), bool)
-    d, _ = cKDTree(tree_pts).query(query, k=1, distance_upper_bound=radius)
+    d, _ = _kdtree(tree_pts).query(query, k=1, distance_upper_bound=radius)
     return np.isfinite(d)
 
 
