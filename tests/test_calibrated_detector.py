@@ -97,12 +97,14 @@ def test_the_shipped_default_is_calibrated_and_drops_what_is_probably_wrong(samp
     assert len(everything) > len(dets)
 
 
-def test_the_shipped_mobilenet_model_loads_by_name_and_detects(sample):
+@pytest.mark.parametrize(("name", "finetuned"), [("mobilenet", 0), ("mobilenet-finetuned", 8)])
+def test_the_shipped_mobilenet_models_load_by_name_and_detect(sample, name, finetuned):
     from lightproto.detector.model import SHIPPED_MODELS, model_path
 
-    assert model_path("mobilenet") == SHIPPED_MODELS["mobilenet"] and model_path("mobilenet").is_file()
-    det = Detector.load("mobilenet")
+    assert model_path(name) == SHIPPED_MODELS[name] and model_path(name).is_file()
+    det = Detector.load(name)
     assert det.backend.name == "mobilenet" and det.backend.config["trunk_weights"] == "oidv4"
+    assert det.backend.config["finetune_blocks"] == finetuned
     assert det.score_calibration is not None and det.options.min_score == 0.5
     assert det.categories == Detector.load("default").categories
     everything = det.with_options(min_score=0.0)(sample.image, sample.camera)

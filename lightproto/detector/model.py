@@ -24,10 +24,16 @@ log = logging.getLogger(__name__)
 #: Path of the shipped default model file.
 DEFAULT_MODEL = Path(__file__).resolve().parents[1] / "models" / "default.pt"
 
-#: The model files that ship with lightproto, by name: ``default`` (the ``conv`` backend,
-#: fastest, best on SynthNOCS) and ``mobilenet`` (the frozen MobileNetV2 trunk pretrained on
-#: Open Images: fewer false detections on real photos, 1.5x slower; README, "Real photos").
-SHIPPED_MODELS: dict[str, Path] = {"default": DEFAULT_MODEL, "mobilenet": DEFAULT_MODEL.with_name("mobilenet.pt")}
+#: The model files that ship with lightproto, by name (README, "Real photos"): ``default``
+#: (the ``conv`` backend, the fastest), ``mobilenet`` (the frozen MobileNetV2 trunk pretrained
+#: on Open Images: the fewest false detections on real photos, 1.5x slower) and
+#: ``mobilenet-finetuned`` (the same model with the trunk's last 8 entries fine-tuned on
+#: SynthNOCS: about twice the default's SynthNOCS accuracy, as slow as ``mobilenet``).
+SHIPPED_MODELS: dict[str, Path] = {
+    "default": DEFAULT_MODEL,
+    "mobilenet": DEFAULT_MODEL.with_name("mobilenet.pt"),
+    "mobilenet-finetuned": DEFAULT_MODEL.with_name("mobilenet_finetuned.pt"),
+}
 
 #: Longest side in pixels of a model file's backend input size (``input_size``); a
 #: 4096 x 4096 input already needs gigabytes of activations.
