@@ -26,7 +26,8 @@ DEFAULT_THRESHOLDS = "0.2,0.25,0.3,0.35,0.4,0.5,0.6,0.7"
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """Arguments of ``lightproto calibrate``."""
-    p.add_argument("--model", default="default", help="a shipped model ('default', 'mobilenet') or a model file")
+    p.add_argument("--model", default="default", help="a shipped model ('default', 'mobilenet', "
+                   "'mobilenet-finetuned') or a model file")
     p.add_argument("--data", metavar="DIR", help="NOCS-format dataset holding the validation split for t2")
     p.add_argument("--split", help="subset folder of --data holding validation images (e.g. val); "
                    "never the test split")

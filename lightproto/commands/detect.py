@@ -38,7 +38,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     cam = p.add_mutually_exclusive_group()
     cam.add_argument("--camera", metavar="FX,FY,CX,CY", help="pinhole intrinsics in pixels of the given images")
     cam.add_argument("--fov", type=float, metavar="DEG", help="horizontal field of view in degrees")
-    p.add_argument("--model", default="default", help="a shipped model ('default', 'mobilenet') or a model file path")
+    p.add_argument("--model", default="default", help="a shipped model ('default', 'mobilenet', "
+                   "'mobilenet-finetuned') or a model file path")
     p.add_argument("--solver", choices=("usac", "colmap"), default=None, help="pose solver (default: the model's)")
     p.add_argument("--out", default=None, metavar="DIR",
                    help="write <name>.json and <name>_overlay.png per image here (<name>: the file stem, made "

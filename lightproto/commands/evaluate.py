@@ -37,7 +37,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     model = parser.add_argument_group("running a model over --data")
     model.add_argument("--split", default=None, help="subset folder of --data (real_test, val, test, ...)")
-    model.add_argument("--model", default="default", help="a shipped model ('default', 'mobilenet') or a model file (default: default)")
+    model.add_argument("--model", default="default", help="a shipped model ('default', 'mobilenet', "
+                   "'mobilenet-finetuned') or a model file (default: default)")
     model.add_argument("--solver", choices=("usac", "colmap"), default=None, help="pose solver (default: the model's)")
     model.add_argument("--oracle", action="store_true",
                        help="ground-truth prototype correspondences instead of the model's (the upper bound)")
