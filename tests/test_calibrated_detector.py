@@ -171,3 +171,10 @@ def test_options_validate_min_score():
     with pytest.raises(InputError, match="calibrated_scores"):
         DetectorOptions(calibrated_scores="yes")
     assert dataclasses.replace(DetectorOptions(), min_score=0.2).min_score == 0.2
+
+
+def test_the_command_line_names_every_shipped_model():
+    from lightproto.commands import SHIPPED_MODEL_NAMES
+    from lightproto.detector.model import SHIPPED_MODELS
+
+    assert SHIPPED_MODEL_NAMES == tuple(SHIPPED_MODELS)

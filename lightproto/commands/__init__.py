@@ -6,7 +6,19 @@ import argparse
 import json
 from typing import Any
 
-__all__ = ["add_option_argument", "detector_overrides"]
+__all__ = ["SHIPPED_MODEL_NAMES", "add_model_argument", "add_option_argument", "detector_overrides"]
+
+#: The names of :data:`lightproto.detector.model.SHIPPED_MODELS`, for the help texts: the
+#: command line is built without importing the detector (``lightproto solve`` never loads
+#: torch), so the names are written here and a test keeps them equal.
+SHIPPED_MODEL_NAMES = ("default", "mobilenet", "mobilenet-finetuned")
+
+
+def add_model_argument(parser: argparse.ArgumentParser | Any) -> None:
+    """Add ``--model``: a shipped model's name (default ``default``) or a model file path."""
+    names = ", ".join(repr(n) for n in SHIPPED_MODEL_NAMES)
+    parser.add_argument("--model", default="default",
+                        help=f"a shipped model ({names}) or a model file path (default: default)")
 
 
 def add_option_argument(parser: argparse.ArgumentParser | Any) -> None:

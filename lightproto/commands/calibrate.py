@@ -17,6 +17,8 @@ import json
 import logging
 import sys
 
+from . import add_model_argument
+
 HELP = "calibrate a model's similarity threshold t2 and its scores on validation data; write the calibrated model"
 
 log = logging.getLogger(__name__)
@@ -26,8 +28,7 @@ DEFAULT_THRESHOLDS = "0.2,0.25,0.3,0.35,0.4,0.5,0.6,0.7"
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """Arguments of ``lightproto calibrate``."""
-    p.add_argument("--model", default="default", help="a shipped model ('default', 'mobilenet', "
-                   "'mobilenet-finetuned') or a model file")
+    add_model_argument(p)
     p.add_argument("--data", metavar="DIR", help="NOCS-format dataset holding the validation split for t2")
     p.add_argument("--split", help="subset folder of --data holding validation images (e.g. val); "
                    "never the test split")

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from . import add_option_argument, detector_overrides
+from . import add_model_argument, add_option_argument, detector_overrides
 
 HELP = "detect objects and their 9D poses in images (JSON + overlay pictures)"
 
@@ -38,8 +38,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     cam = p.add_mutually_exclusive_group()
     cam.add_argument("--camera", metavar="FX,FY,CX,CY", help="pinhole intrinsics in pixels of the given images")
     cam.add_argument("--fov", type=float, metavar="DEG", help="horizontal field of view in degrees")
-    p.add_argument("--model", default="default", help="a shipped model ('default', 'mobilenet', "
-                   "'mobilenet-finetuned') or a model file path")
+    add_model_argument(p)
     p.add_argument("--solver", choices=("usac", "colmap"), default=None, help="pose solver (default: the model's)")
     p.add_argument("--out", default=None, metavar="DIR",
                    help="write <name>.json and <name>_overlay.png per image here (<name>: the file stem, made "

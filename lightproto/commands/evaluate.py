@@ -14,7 +14,7 @@ import os
 import sys
 from typing import Any
 
-from . import add_option_argument, detector_overrides
+from . import add_model_argument, add_option_argument, detector_overrides
 
 HELP = "evaluate results (results_*.pkl) or a model over a NOCS-format dataset and print the paper's tables"
 
@@ -37,8 +37,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     model = parser.add_argument_group("running a model over --data")
     model.add_argument("--split", default=None, help="subset folder of --data (real_test, val, test, ...)")
-    model.add_argument("--model", default="default", help="a shipped model ('default', 'mobilenet', "
-                   "'mobilenet-finetuned') or a model file (default: default)")
+    add_model_argument(model)
     model.add_argument("--solver", choices=("usac", "colmap"), default=None, help="pose solver (default: the model's)")
     model.add_argument("--oracle", action="store_true",
                        help="ground-truth prototype correspondences instead of the model's (the upper bound)")

@@ -47,7 +47,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--val-images", type=int, default=50)
     p.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.pt")
     p.add_argument("--init-from", default=None, metavar="MODEL",
-                   help="start from a model file's weights and vertex features ('default' or a path): fine-tuning")
+                   help="start from a model's weights and vertex features (a shipped model's name, such as "
+                   "'default', or a model file path): fine-tuning")
     p.add_argument("--init-trainable", default=None, metavar="JSON",
                    help="with --init-from: change what trains in the model's backend, e.g. "
                    "'{\"finetune_blocks\": 6}' to fine-tune the last six trunk entries of a mobilenet model")

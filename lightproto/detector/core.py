@@ -159,8 +159,8 @@ class Detector:
         """Load a detector from a model file.
 
         Args:
-            model: a shipped model's name (``"default"``, ``"mobilenet"``:
-                :data:`~lightproto.detector.model.SHIPPED_MODELS`) or a path to a ``.pt`` model file.
+            model: a shipped model's name (a key of :data:`~lightproto.detector.model.SHIPPED_MODELS`,
+                such as ``"default"``) or a path to a ``.pt`` model file.
             solver: "usac" or "colmap" (default: the model's, normally "usac").
             scale_estimator: optional callable giving the metric scale of a detection;
                 the category's mean scale is used otherwise.

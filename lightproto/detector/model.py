@@ -73,8 +73,8 @@ def load_model(model: str | os.PathLike[str] = "default") -> ModelParts:
     """Read a model file and rebuild its backend, prototype bank and inference defaults.
 
     Args:
-        model: a shipped model's name (``"default"``, ``"mobilenet"``: :data:`SHIPPED_MODELS`)
-            or a path to a ``.pt`` model file.
+        model: a shipped model's name (a key of :data:`SHIPPED_MODELS`, such as
+            ``"default"``) or a path to a ``.pt`` model file.
 
     Raises:
         ModelError: if the file is missing, not a lightproto model, or holds a backend,

@@ -115,9 +115,10 @@ class TrainConfig:
             seconds, writing the checkpoint and the model file as at ``stop_at``; None = no
             limit. The schedule stays planned for ``iterations``, so a run stopped this way
             has not annealed: it is a deadline's safety net, not a way to plan a run.
-        init_from: a model file (or "default") whose backend weights and vertex features
-            start the training (fine-tuning on your own data); its backend configuration and
-            prototypes replace ``backend``, ``backend_config`` and ``n_vertices``.
+        init_from: a model file or a shipped model's name (such as "default") whose backend
+            weights and vertex features start the training (fine-tuning on your own data); its
+            backend configuration and prototypes replace ``backend``, ``backend_config`` and
+            ``n_vertices``.
         init_trainable: with ``init_from``, fields of the model's backend configuration to
             change that decide only which of its parameters train, not its architecture: the
             backend's ``trainable_fields`` (``mobilenet``: ``finetune_blocks``), e.g.
