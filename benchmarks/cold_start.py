@@ -17,11 +17,20 @@ median and the minimum wall time of:
 
 The default image is the shipped 640x480 SynthNOCS demo image, with a 60 degree field of
 view (no guess warning).
+
+Bytecode: ``pip install .`` compiles every module to ``__pycache__/*.pyc`` (pip's default),
+so a user's first run finds torch's bytecode and lightproto's alike. These runs import
+lightproto from the source tree, where bytecode exists only if something wrote it; with
+``PYTHONDONTWRITEBYTECODE`` set nothing does, and every run would compile lightproto's
+modules from source (0.3-0.4 s on a 2-core machine) while torch's come precompiled. So by
+default (``--bytecode compile``) the benchmark first compiles the package with
+:mod:`compileall`, as pip does; ``--bytecode as-is`` measures the tree as it is.
 """
 
 from __future__ import annotations
 
 import argparse
+import compileall
 import json
 import os
 import subprocess
@@ -84,7 +93,12 @@ def main() -> None:
     parser.add_argument("--runs", type=int, default=5, help="fresh interpreters per measurement (default 5)")
     parser.add_argument("--image", type=Path, default=DEFAULT_IMAGE, help="image for the detection runs")
     parser.add_argument("--threads", type=int, default=2, help="torch threads of the detector (default 2)")
+    parser.add_argument("--bytecode", choices=("compile", "as-is"), default="compile",
+                        help="compile: write lightproto's bytecode first, as pip install does (default); "
+                             "as-is: measure the source tree as it is")
     args = parser.parse_args()
+    if args.bytecode == "compile" and not compileall.compile_dir(str(ROOT / "lightproto"), quiet=1):
+        raise SystemExit("cold_start: compileall failed on the lightproto package")
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
     py = sys.executable
     commands = {
@@ -109,7 +123,9 @@ def main() -> None:
     except OSError:
         load = "load average unknown"
     print(f"lightproto cold start, {args.runs} runs each, {args.threads} torch threads, {load}")
-    print(f"image {args.image.name}\n")
+    dont_write = "set" if os.environ.get("PYTHONDONTWRITEBYTECODE") else "unset"
+    how = "compiled first, as pip install does" if args.bytecode == "compile" else "as found"
+    print(f"image {args.image.name}; lightproto bytecode {how} (PYTHONDONTWRITEBYTECODE {dont_write})\n")
     print(f"{'fresh interpreter':<28} {'median s':>9} {'min s':>7}")
     for name, xs in walls.items():
         print(f"{name:<28} {np.median(xs):>9.2f} {min(xs):>7.2f}")
