@@ -154,3 +154,23 @@ def test_calibrate_writes_a_model_with_the_chosen_threshold(model_path, tmp_path
     assert main(["calibrate", "--model", str(model_path), "--data", str(root), "--split", "0000",
                  "--thresholds", "a,b", "--out", str(tmp_path / "x.pt")]) == 2
     assert "--thresholds" in capsys.readouterr().err and not (tmp_path / "x.pt").exists()
+
+
+def test_calibrate_set_options_reach_the_calibrated_file(model_path, tmp_path, capsys):
+    from lightproto.data.nocs import write_camera_file
+    from lightproto.detector import Detector
+
+    root = tmp_path / "val"
+    bank = PrototypeBank.default(feature_dim=8, n_vertices=300)
+    write_cuboid_sample(root / "0000", bank, np.random.default_rng(1))
+    write_camera_file(root, CAM)
+    out = tmp_path / "calibrated.pt"
+    args = ["calibrate", "--model", str(model_path), "--data", str(tmp_path), "--split", "val", "--images", "1",
+            "--thresholds", "0.5", "--no-progress", "--out", str(out)]
+    assert main([*args, "--set", "refine_points=mean", "--set", "refine_threshold_cells=1.5"]) == 0
+    o = Detector.load(out).options
+    assert (o.refine_points, o.refine_threshold_cells, o.similarity_threshold) == ("mean", 1.5, 0.5)
+    assert Detector.load(model_path).options.refine_points == "instance"  # the input file is unchanged
+    capsys.readouterr()
+    assert main([*args[:-1], str(tmp_path / "y.pt"), "--set", "threads=2"]) == 2
+    assert "--threads" in capsys.readouterr().err and not (tmp_path / "y.pt").exists()

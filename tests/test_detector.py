@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import threading
 import warnings
 from pathlib import Path
@@ -182,6 +183,35 @@ def test_oracle_recovers_ground_truth_9d(tiny_model, cuboid_dataset):
             if not sym:
                 np.testing.assert_allclose(d.size_normalized, sizes[i], atol=0.02)
             assert 0.0 <= d.score <= 1.0
+
+
+def test_refine_points_chooses_the_branch_the_9d_refinement_fits(tiny_model, cuboid_dataset):
+    """The instance branch's points are useless here (no cell passes its tests) and the mean branch's exact.
+
+    The oracle's mean-branch points lie on the undeformed prototype, so they cannot give the
+    size; its instance-branch points are the exact deformed ones and become the mean branch here.
+    """
+    root, truth = cuboid_dataset
+    sample = next(iter(NOCSDataset(root, camera=CAM)))
+    cats, R, _, _, sizes = truth[0]
+    det = Detector.load(tiny_model)
+    matches = [
+        dataclasses.replace(
+            m, points3d=m.points3d_instance, points3d_instance=m.points3d_instance[::-1].copy(),
+            instance_valid=np.zeros(len(m), dtype=bool),
+        )
+        for m in oracle_matches(sample, det.bank, 4, (120, 160))
+    ]
+    paper = det.solve(matches, sample.camera, 4.0)
+    assert paper and not any(d.refined for d in paper)  # no valid instance-branch point: the 6D poses stay
+    mean = det.with_options(refine_points="mean").solve(matches, sample.camera, 4.0)
+    assert len(mean) == len(cats) and all(d.refined for d in mean)
+    for d in mean:
+        i = int(np.flatnonzero(cats == d.category_id)[0])
+        sym = d.category in ("bottle", "bowl", "can")
+        assert (symmetric_rotation_angle_deg if sym else rotation_angle_deg)(d.rotation, R[i]) < 1.0
+        if not sym:
+            np.testing.assert_allclose(d.size_normalized, sizes[i], atol=0.02)
 
 
 def test_oracle_records_score_high_and_roi_modes(oracle_model, cuboid_dataset):

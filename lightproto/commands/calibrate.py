@@ -8,6 +8,10 @@ real test photos):
    probability that it is right (:mod:`lightproto.calibration`) on validation images with
    objects and object-free ones, report its reliability out of fold (two folds by image),
    and set the model's ``min_score`` (default 0.5: drop what is more probably wrong).
+
+``--set KEY=VALUE`` options (as in ``lightproto detect``) apply to both steps and are written
+into the calibrated file's inference defaults, so that the scores are fitted on the
+detections the model will make with them (e.g. ``--set refine_points=mean``).
 """
 
 from __future__ import annotations
@@ -17,7 +21,7 @@ import json
 import logging
 import sys
 
-from . import add_model_argument
+from . import add_model_argument, add_option_argument, detector_overrides
 
 HELP = "calibrate a model's similarity threshold t2 and its scores on validation data; write the calibrated model"
 
@@ -47,6 +51,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, metavar="FILE", help="the calibrated model file to write")
     p.add_argument("--threads", type=int, default=None, help="torch threads")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_option_argument(p)
 
 
 def _parse_thresholds(text: str) -> tuple[float, ...]:
@@ -76,10 +81,14 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"--images and --score-images must be at least 1, got {args.images}, {args.score_images}")
     if not 0.0 <= args.min_score <= 1.0:
         raise InputError(f"--min-score must be in [0, 1], got {args.min_score}")
+    settings = detector_overrides(args.options)  # written into the file; threads are not
+    if "threads" in settings:
+        raise InputError("--set threads: use --threads (a model file never stores a thread count)")
     overrides = {} if args.threads is None else {"threads": args.threads}
-    detector = Detector.load(args.model, **overrides)
+    detector = Detector.load(args.model, **settings, **overrides)
     mf = load_model_file(model_path(args.model))
-    summary: dict[str, object] = {"model": str(args.out)}
+    mf.inference.update({k: list(v) if isinstance(v, tuple) else v for k, v in settings.items()})
+    summary: dict[str, object] = {"model": str(args.out), **settings}
     if args.data is not None:
         best, table, images = _calibrate_threshold(detector, args)
         mf.inference["similarity_threshold"] = best

@@ -446,7 +446,7 @@ class Detector:
                 extracted.append((m, hyps))
         t1 = time.perf_counter()
         if ropts is not None:  # every instance of every category in one vectorised refinement
-            poses = _refined_poses(extracted, K, ropts)
+            poses = _refined_poses(extracted, K, ropts, o.refine_points)
         else:
             poses = [[(h.rotation, h.translation, np.ones(3), False) for h in hyps] for _, hyps in extracted]
         spent = {"pose6d": t1 - t0, "refine9d": time.perf_counter() - t1}
@@ -523,12 +523,17 @@ def _to_full_pixels(dets: list[Detection], factor: int) -> list[Detection]:
 
 
 def _refined_poses(
-    extracted: Sequence[tuple[CategoryMatches, Sequence[PoseHypothesis]]], K: F64, ropts: RefineOptions
+    extracted: Sequence[tuple[CategoryMatches, Sequence[PoseHypothesis]]],
+    K: F64,
+    ropts: RefineOptions,
+    points: str = "instance",
 ) -> list[list[tuple[F64, F64, F64, bool]]]:
     """``(R, t, deformation, refined)`` of each category's 6D hypotheses after the 9D refinement.
 
     Each instance is refined on its own points and its category's unclaimed ones
-    (``refine_9d`` selects among them by residual). All instances of the image go into one
+    (``refine_9d`` selects among them by residual): the instance branch's valid matches
+    there (``points="instance"``) or all of the mean branch's (``"mean"``,
+    :attr:`DetectorOptions.refine_points`). All instances of the image go into one
     vectorised :func:`~lightproto.solvers.refine_9d_many` (the categories' points side by
     side, each instance masked to its own category), so the cost of the refinement hardly
     grows with the number of instances; one with fewer usable points keeps its 6D pose.
@@ -544,7 +549,9 @@ def _refined_poses(
         for hyp in hyps:
             claimed += hyp.inliers
         for i, hyp in enumerate(hyps):
-            own = ((claimed - hyp.inliers) == 0) & m.instance_valid
+            own = (claimed - hyp.inliers) == 0
+            if points == "instance":
+                own &= m.instance_valid
             if np.count_nonzero(own) >= ropts.min_points:
                 mask = np.zeros(starts[-1], dtype=bool)
                 mask[starts[c] : starts[c + 1]] = own
@@ -555,7 +562,7 @@ def _refined_poses(
     hyp_of = [extracted[c][1][i] for c, i in jobs]
     refined = refine_9d_many(
         np.concatenate([m.points2d for m, _ in extracted]),
-        np.concatenate([m.points3d_instance for m, _ in extracted]),
+        np.concatenate([m.points3d_instance if points == "instance" else m.points3d for m, _ in extracted]),
         K, [h.rotation for h in hyp_of], [h.translation for h in hyp_of], np.stack(masks), ropts,
     )
     for (c, i), r9 in zip(jobs, refined, strict=True):

@@ -39,7 +39,11 @@ from ..validation import C_INT_MAX, check_choice, check_range
 if TYPE_CHECKING:
     from ..solvers import ColmapOptions, ExtractOptions, PoseSolver, RefineOptions, UsacOptions
 
-__all__ = ["DetectorOptions", "FLAT_OPTIONS", "SET_BY_DETECTOR", "MAX_THREADS"]
+__all__ = ["DetectorOptions", "FLAT_OPTIONS", "SET_BY_DETECTOR", "MAX_THREADS", "REFINE_POINTS"]
+
+#: Values of :attr:`DetectorOptions.refine_points`: the branch whose correspondences the 9D
+#: refinement fits.
+REFINE_POINTS: tuple[str, ...] = ("instance", "mean")
 
 #: Most torch threads :attr:`DetectorOptions.threads` accepts: the machine's CPU count
 #: (more intra-op threads than cores only adds contention).
@@ -120,6 +124,17 @@ class DetectorOptions:
             this times the cell size in the caller's image (2 cells = 8 px at stride 4,
             SOLVER_NOTES 4.2).
         refine_threshold_cells: 9D inlier threshold in feature cells.
+        refine_points: which branch's correspondences the 9D refinement fits. "instance"
+            (the paper's design): the instance branch's vertices, at the cells whose
+            instance foreground and similarity pass; they lie on the prototype stretched
+            to the instance's box, so the fit can find its aspect. "mean": the mean
+            branch's vertices, the ones the 6D pose was found with, at all of the
+            instance's cells; they lie on the unstretched prototype, so the aspect stays
+            near the category's mean and the refinement mostly moves R and t. An
+            ablation switch: on ``mobilenet-finetuned`` "mean" helped bowls and hurt cans,
+            and the 6-class mean did not change on the SynthNOCS test split (README,
+            "Real photos"). ``lightproto calibrate --set refine_points=mean`` stores it in
+            a model file.
         min_points: least inliers of an instance (Progressive-X's 32), >= 6: the extraction's
             label cost, the solver's ``min_inliers`` and the refinement's ``min_points``.
         max_instances: most instances per category.
@@ -161,6 +176,7 @@ class DetectorOptions:
     refine: RefineOptions | None = _STAGE_DEFAULT  # RefineOptions()
     pnp_threshold_cells: float = 2.0
     refine_threshold_cells: float = 2.0
+    refine_points: str = "instance"
     min_points: int = 32
     max_instances: int = 10
     categories: tuple[str, ...] | None = None
@@ -194,6 +210,8 @@ class DetectorOptions:
     def _validate(self) -> None:
         check_range("pnp_threshold_cells", self.pnp_threshold_cells, 0.0, None, low_open=True)
         check_range("refine_threshold_cells", self.refine_threshold_cells, 0.0, None, low_open=True)
+        if self.refine_points not in REFINE_POINTS:
+            raise InputError(f"refine_points must be one of {', '.join(REFINE_POINTS)}, got {self.refine_points!r}")
         check_range("min_points", self.min_points, 6, C_INT_MAX, integer=True)
         check_range("max_instances", self.max_instances, 1, C_INT_MAX, integer=True)
         check_range("seed", self.seed, 0, 2**31 - 1, integer=True)
