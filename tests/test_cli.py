@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -132,14 +133,21 @@ def test_set_overrides_detector_options(model_path, tmp_path, capsys, monkeypatc
     assert "similarity_threshold" in capsys.readouterr().err
 
 
-def test_calibrate_writes_a_model_with_the_chosen_threshold(model_path, tmp_path, capsys):
+def _one_image_val_split(data_root: Path) -> Path:
+    """A ``val`` split of one seeded cuboid scene under ``data_root``; returns the split folder."""
     from lightproto.data.nocs import write_camera_file
-    from lightproto.detector import Detector
 
-    root = tmp_path / "val"
+    root = data_root / "val"
     bank = PrototypeBank.default(feature_dim=8, n_vertices=300)
     write_cuboid_sample(root / "0000", bank, np.random.default_rng(1))
     write_camera_file(root, CAM)
+    return root
+
+
+def test_calibrate_writes_a_model_with_the_chosen_threshold(model_path, tmp_path, capsys):
+    from lightproto.detector import Detector
+
+    root = _one_image_val_split(tmp_path)
     out = tmp_path / "calibrated.pt"
     code = main(["calibrate", "--model", str(model_path), "--data", str(tmp_path), "--split", "val", "--images", "1",
                  "--thresholds", "0.5,0.9", "--out", str(out), "--no-progress"])
@@ -157,13 +165,9 @@ def test_calibrate_writes_a_model_with_the_chosen_threshold(model_path, tmp_path
 
 
 def test_calibrate_set_options_reach_the_calibrated_file(model_path, tmp_path, capsys):
-    from lightproto.data.nocs import write_camera_file
     from lightproto.detector import Detector
 
-    root = tmp_path / "val"
-    bank = PrototypeBank.default(feature_dim=8, n_vertices=300)
-    write_cuboid_sample(root / "0000", bank, np.random.default_rng(1))
-    write_camera_file(root, CAM)
+    _one_image_val_split(tmp_path)
     out = tmp_path / "calibrated.pt"
     args = ["calibrate", "--model", str(model_path), "--data", str(tmp_path), "--split", "val", "--images", "1",
             "--thresholds", "0.5", "--no-progress", "--out", str(out)]
