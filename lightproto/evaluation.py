@@ -44,6 +44,7 @@ __all__ = [
     "evaluate_detector",
     "restrict_matches",
     "calibrate_similarity",
+    "calibrate_refinement",
     "ScoreEvidence",
     "collect_score_evidence",
 ]
@@ -338,6 +339,63 @@ def calibrate_similarity(
         table[t] = {k: mean[k] for k in ("NIoU25", "NIoU50", "5deg0.2d", "10deg0.5d")}
     best = max(ts, key=lambda t: (table[t][metric], table[t]["NIoU50"]))
     return best, table
+
+
+def calibrate_refinement(
+    detector: Any,
+    dataset: IndexedSamples,
+    metric: str = "10deg0.5d",
+    limit: int | None = 50,
+    progress: bool = True,
+) -> tuple[tuple[str, ...], dict[str, dict[str, float]]]:
+    """Choose, per category, whether the 9D refinement beats the 6D pose on a validation split.
+
+    The refinement fits the instance branch's correspondences (PAPER_NOTES D.3). Where a
+    model's instance branch is poor for a category, the 6D pose with the category's mean
+    aspect scores higher, and the refinement is better left off there
+    (:attr:`~lightproto.detector.DetectorOptions.refine_categories`). Each image is matched
+    once and solved twice, with the refinement on for every category and off for all.
+
+    Args:
+        detector: the detector to calibrate (its other options are kept).
+        dataset: validation samples (never the test split).
+        metric: scale-agnostic metric compared per category (UniDP protocol).
+        limit: images used.
+        progress: show a progress bar.
+
+    Returns:
+        ``(refined, {category: {"9d": percent, "6d": percent}})``: the detector's categories
+        whose metric with the refinement is at least the one without (ties and categories
+        absent from the data keep it, as the paper does), in model order, and the table of
+        the categories present.
+
+    Raises:
+        InputError: for no images.
+    """
+    from tqdm import tqdm
+
+    from .data.results import record_from_sample
+    from .metrics import evaluate
+
+    n = len(dataset) if limit is None else min(len(dataset), int(limit))
+    if n < 1:
+        raise InputError(f"dataset must hold at least one image to calibrate on, got {len(dataset)} (limit {limit})")
+    on = detector.with_options(refine=True if detector.options.refine is None else detector.options.refine,
+                               refine_categories=None)
+    off = detector.with_options(refine=False)
+    records: dict[str, list[dict[str, Any]]] = {"9d": [], "6d": []}
+    for k in tqdm(range(n), disable=not progress, desc="calibrate 9D", unit="img"):
+        sample = dataset[k]
+        matches, _, cell = on.match(sample.image)
+        truth = record_from_sample(sample, image_id=k)
+        for key, solver in (("9d", on), ("6d", off)):
+            dets = solver.solve(matches, sample.camera, cell, sample.image)
+            records[key].append({**truth, **detections_to_record(dets, CATEGORIES)})
+    present = {CATEGORIES[int(c) - 1] for r in records["9d"] for c in r["gt_class_ids"]}
+    per_class = {key: evaluate(recs).to_dict()["scale_agnostic"]["per_class"] for key, recs in records.items()}
+    table = {c: {key: per_class[key][c][metric] for key in ("9d", "6d")} for c in detector.categories if c in present}
+    refined = tuple(c for c in detector.categories if c not in table or table[c]["9d"] >= table[c]["6d"])
+    return refined, table
 
 
 @dataclasses.dataclass(frozen=True)

@@ -178,3 +178,23 @@ def test_calibrate_set_options_reach_the_calibrated_file(model_path, tmp_path, c
     capsys.readouterr()
     assert main([*args[:-1], str(tmp_path / "y.pt"), "--set", "threads=2"]) == 2
     assert "--threads" in capsys.readouterr().err and not (tmp_path / "y.pt").exists()
+
+
+def test_calibrate_choose_refinement_writes_the_choice(model_path, tmp_path, capsys):
+    from lightproto.detector import Detector
+
+    _one_image_val_split(tmp_path)
+    out = tmp_path / "calibrated.pt"
+    args = ["calibrate", "--model", str(model_path), "--data", str(tmp_path), "--split", "val", "--images", "1",
+            "--thresholds", "0.5", "--no-progress", "--out", str(out)]
+    assert main([*args, "--choose-refinement"]) == 0
+    assert "9D 10deg0.5d" in capsys.readouterr().out
+    det = Detector.load(out)
+    choice = det.meta["refinement_choice"]
+    assert choice["table"] and set(choice["table"]) <= set(det.categories)
+    refined = tuple(choice["refined"])
+    expected = None if refined == det.categories or not refined else refined
+    assert det.options.refine_categories == expected and (det.options.refine is None) == (not refined)
+    assert main(["calibrate", "--model", str(model_path), "--score-data", f"{tmp_path}::val", "--choose-refinement",
+                 "--out", str(tmp_path / "z.pt")]) == 2
+    assert "--choose-refinement needs --data" in capsys.readouterr().err

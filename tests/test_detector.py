@@ -214,6 +214,23 @@ def test_refine_points_chooses_the_branch_the_9d_refinement_fits(tiny_model, cub
             np.testing.assert_allclose(d.size_normalized, sizes[i], atol=0.02)
 
 
+def test_refine_categories_refine_only_those(tiny_model, cuboid_dataset):
+    root, truth = cuboid_dataset
+    sample = next(iter(NOCSDataset(root, camera=CAM)))
+    det = Detector.load(tiny_model, refine_categories=["mug", "laptop"])  # a list, as a model file stores it
+    assert det.options.refine_categories == ("mug", "laptop")
+    matches = oracle_matches(sample, det.bank, 4, (120, 160))
+    every = {d.category: d.refined for d in det.with_options(refine_categories=None).solve(matches, sample.camera, 4.0)}
+    some = {d.category: d.refined for d in det.solve(matches, sample.camera, 4.0)}
+    assert set(some) == set(every) and all(every.values())
+    assert some == {c: c in ("mug", "laptop") for c in every}
+    assert not any(d.refined for d in det.with_options(refine_categories=()).solve(matches, sample.camera, 4.0))
+    with pytest.raises(InputError, match="refine_categories must be among"):
+        Detector.load(tiny_model, refine_categories=("cup",))
+    with pytest.raises(InputError, match="refine_categories must be a sequence of names"):
+        Detector.load(tiny_model, refine_categories="mug")
+
+
 def test_oracle_records_score_high_and_roi_modes(oracle_model, cuboid_dataset):
     root, _ = cuboid_dataset
     det = Detector.load(oracle_model)
@@ -258,6 +275,20 @@ def test_calibrate_similarity_returns_a_candidate_and_table(tiny_model, cuboid_d
     assert set(table[0.5]) == {"NIoU25", "NIoU50", "5deg0.2d", "10deg0.5d"}
     with pytest.raises(InputError, match="thresholds"):
         calibrate_similarity(det, NOCSDataset(root, camera=CAM), thresholds=(), limit=1, progress=False)
+
+
+def test_calibrate_refinement_returns_the_categories_and_table(tiny_model, cuboid_dataset):
+    from lightproto.evaluation import calibrate_refinement
+
+    root, truth = cuboid_dataset
+    det = Detector.load(tiny_model)
+    refined, table = calibrate_refinement(det, NOCSDataset(root, camera=CAM), limit=2, progress=False)
+    assert set(table) == {det.categories[int(c)] for k in range(2) for c in truth[k][0]}  # the categories present
+    assert all(set(row) == {"9d", "6d"} and all(0.0 <= v <= 100.0 for v in row.values()) for row in table.values())
+    # A category keeps the refinement unless the 6D pose scores higher; absent ones keep it too.
+    assert refined == tuple(c for c in det.categories if c not in table or table[c]["9d"] >= table[c]["6d"])
+    with pytest.raises(InputError, match="at least one image"):
+        calibrate_refinement(det, NOCSDataset(root, camera=CAM), limit=0, progress=False)
 
 
 def test_with_options_shares_model_and_validates(tiny_model):

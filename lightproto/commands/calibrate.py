@@ -3,7 +3,9 @@
 Two steps, each optional, on validation data (never the test split, never the project's
 real test photos):
 
-1. ``--data ROOT --split S``: choose t2 by a detection metric on a validation split.
+1. ``--data ROOT --split S``: choose t2 by a detection metric on a validation split; with
+   ``--choose-refinement``, then also choose per category whether the 9D refinement beats
+   the 6D pose by the same metric (``refine_categories``).
 2. ``--score-data ROOT::SPLIT ...``: fit the map from a detection's raw evidence to the
    probability that it is right (:mod:`lightproto.calibration`) on validation images with
    objects and object-free ones, report its reliability out of fold (two folds by image),
@@ -41,6 +43,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help=f"candidate t2 values (default {DEFAULT_THRESHOLDS})")
     p.add_argument("--metric", default="10deg0.5d", choices=("NIoU25", "NIoU50", "5deg0.2d", "10deg0.5d"),
                    help="metric to maximise (UniDP, scale-agnostic 6-class mean; default 10deg0.5d)")
+    p.add_argument("--choose-refinement", action="store_true",
+                   help="with --data: also choose, per category, whether the 9D refinement beats the 6D pose "
+                   "by --metric on the same images (writes refine_categories)")
     p.add_argument("--score-data", nargs="+", default=None, metavar="ROOT::SPLIT",
                    help="datasets for the score calibration: validation images with objects and object-free ones, "
                    "e.g. data/synth::valphoto data/synth::negval")
@@ -77,6 +82,8 @@ def run(args: argparse.Namespace) -> int:
         raise InputError("calibrate needs --data/--split (t2), --score-data (scores), or both")
     if (args.data is None) != (args.split is None):
         raise InputError("--data and --split go together")
+    if args.choose_refinement and args.data is None:
+        raise InputError("--choose-refinement needs --data/--split")
     if args.images < 1 or args.score_images < 1:
         raise InputError(f"--images and --score-images must be at least 1, got {args.images}, {args.score_images}")
     if not 0.0 <= args.min_score <= 1.0:
@@ -99,6 +106,19 @@ def run(args: argparse.Namespace) -> int:
         }
         detector = detector.with_options(similarity_threshold=best, instance_similarity_threshold=best)
         summary["similarity_threshold"] = best
+    if args.choose_refinement:
+        refined, rtable, images = _choose_refinement(detector, args)
+        if not refined:  # the 6D pose wins everywhere: no refinement at all
+            mf.inference["refine"] = False
+        elif detector.options.refine is None:  # the file had it off; the choice turns it on
+            mf.inference["refine"] = True
+        mf.inference["refine_categories"] = None if refined == tuple(detector.categories) or not refined else list(refined)
+        mf.meta["refinement_choice"] = {
+            "data": str(args.data), "split": args.split, "images": images, "metric": args.metric,
+            "table": rtable, "refined": list(refined),
+        }
+        detector = detector.with_options(**{k: mf.inference[k] for k in ("refine", "refine_categories") if k in mf.inference})
+        summary["refine_categories"] = list(refined)
     if args.score_data is not None:
         calibration = _calibrate_scores(detector, args)
         mf.meta["score_calibration"] = calibration.to_dict()
@@ -132,6 +152,20 @@ def _calibrate_threshold(detector, args: argparse.Namespace) -> tuple[float, dic
         mark = "  <- chosen" if t == best else ""
         print(f"{t:>6.2f}" + "".join(f"{row[n]:>11.1f}" for n in names) + mark)
     return best, table, min(args.images, len(dataset))
+
+
+def _choose_refinement(detector, args: argparse.Namespace) -> tuple[tuple[str, ...], dict, int]:
+    """Step 1b: per category, the 9D refinement or the 6D pose; prints the table, returns the choice."""
+    from ..data import NOCSDataset
+    from ..evaluation import calibrate_refinement
+
+    dataset = NOCSDataset(args.data, split=args.split)
+    refined, table = calibrate_refinement(detector, dataset, metric=args.metric, limit=args.images,
+                                          progress=not args.no_progress)
+    print(f"\n{'category':<10}{'9D ' + args.metric:>16}{'6D ' + args.metric:>16}")
+    for c, row in table.items():
+        print(f"{c:<10}{row['9d']:>16.1f}{row['6d']:>16.1f}" + ("" if c in refined else "  <- 6D kept"))
+    return refined, table, min(args.images, len(dataset))
 
 
 def _calibrate_scores(detector, args: argparse.Namespace):

@@ -136,10 +136,10 @@ class Detector:
             raise InputError(f"score_calibration must be a ScoreCalibration or None, got {describe(score_calibration)}")
         #: Map from raw scores to P(right) (:mod:`lightproto.calibration`), from the model file; None = raw scores.
         self.score_calibration = score_calibration
-        if self.options.categories is not None:
-            unknown = [c for c in self.options.categories if c not in bank.categories]
+        for name in ("categories", "refine_categories"):
+            unknown = [c for c in getattr(self.options, name) or () if c not in bank.categories]
             if unknown:
-                raise InputError(f"categories must be among {list(bank.categories)}, got unknown {unknown}")
+                raise InputError(f"{name} must be among {list(bank.categories)}, got unknown {unknown}")
         self._vertex_features = torch.from_numpy(np.array(bank.features, dtype=np.float32))
         self._valid = torch.from_numpy(np.array(bank.valid))
         self._vertices = torch.from_numpy(np.array(bank.vertices_padded, dtype=np.float64))
@@ -182,16 +182,18 @@ class Detector:
         bad = sorted(set(overrides) - known)
         if bad:
             raise InputError(f"overrides must be DetectorOptions fields {sorted(known)}, got unknown {bad}")
-        unknown = [c for c in parts.options.categories or () if c not in parts.bank.categories]
-        if unknown and "categories" not in overrides:
-            raise ModelError(
-                f"{str(parts.path)!r}: inference categories {unknown} are not among {list(parts.bank.categories)}"
-            )
+        for name in ("categories", "refine_categories"):
+            unknown = [c for c in getattr(parts.options, name) or () if c not in parts.bank.categories]
+            if unknown and name not in overrides:
+                raise ModelError(
+                    f"{str(parts.path)!r}: inference {name} {unknown} are not among {list(parts.bank.categories)}"
+                )
         opts = dict(overrides)
         if solver is not None:
             opts["solver"] = solver
-        if isinstance(opts.get("categories"), list):
-            opts["categories"] = tuple(opts["categories"])
+        for name in ("categories", "refine_categories"):
+            if isinstance(opts.get(name), list):
+                opts[name] = tuple(opts[name])
         options = dataclasses.replace(parts.options, **opts)  # the caller's keywords on top of the file's
         stored = parts.meta.get("score_calibration")
         try:
@@ -446,7 +448,8 @@ class Detector:
                 extracted.append((m, hyps))
         t1 = time.perf_counter()
         if ropts is not None:  # every instance of every category in one vectorised refinement
-            poses = _refined_poses(extracted, K, ropts, o.refine_points)
+            refined_ids = None if o.refine_categories is None else {self.bank.index(c) for c in o.refine_categories}
+            poses = _refined_poses(extracted, K, ropts, o.refine_points, refined_ids)
         else:
             poses = [[(h.rotation, h.translation, np.ones(3), False) for h in hyps] for _, hyps in extracted]
         spent = {"pose6d": t1 - t0, "refine9d": time.perf_counter() - t1}
@@ -527,13 +530,15 @@ def _refined_poses(
     K: F64,
     ropts: RefineOptions,
     points: str = "instance",
+    category_ids: set[int] | None = None,
 ) -> list[list[tuple[F64, F64, F64, bool]]]:
     """``(R, t, deformation, refined)`` of each category's 6D hypotheses after the 9D refinement.
 
     Each instance is refined on its own points and its category's unclaimed ones
     (``refine_9d`` selects among them by residual): the instance branch's valid matches
     there (``points="instance"``) or all of the mean branch's (``"mean"``,
-    :attr:`DetectorOptions.refine_points`). All instances of the image go into one
+    :attr:`DetectorOptions.refine_points`). Categories outside ``category_ids`` (None: all)
+    keep their 6D poses. All instances of the image go into one
     vectorised :func:`~lightproto.solvers.refine_9d_many` (the categories' points side by
     side, each instance masked to its own category), so the cost of the refinement hardly
     grows with the number of instances; one with fewer usable points keeps its 6D pose.
@@ -545,6 +550,8 @@ def _refined_poses(
     starts = np.concatenate([[0], np.cumsum(sizes)]).astype(int)
     jobs, masks = [], []
     for c, (m, hyps) in enumerate(extracted):
+        if category_ids is not None and m.category_id not in category_ids:
+            continue
         claimed = np.zeros(len(m), dtype=np.int64)
         for hyp in hyps:
             claimed += hyp.inliers

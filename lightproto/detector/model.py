@@ -129,8 +129,9 @@ def model_defaults(inference: dict[str, Any], path: Path) -> DetectorOptions:
         note = "%s: ignoring the model file's threads=%r (only the caller sets torch threads)"
         log.info(note, path, inference["threads"])
     defaults = {k: v for k, v in inference.items() if k in known}
-    if isinstance(defaults.get("categories"), list):
-        defaults["categories"] = tuple(defaults["categories"])
+    for name in ("categories", "refine_categories"):
+        if isinstance(defaults.get(name), list):
+            defaults[name] = tuple(defaults[name])
     try:
         return DetectorOptions(**defaults)
     except (InputError, TypeError, ValueError) as exc:

@@ -135,6 +135,10 @@ class DetectorOptions:
             and the 6-class mean did not change on the SynthNOCS test split (README,
             "Real photos"). ``lightproto calibrate --set refine_points=mean`` stores it in
             a model file.
+        refine_categories: category names whose detections get the 9D refinement (None =
+            all); the others keep their 6D pose and the category's mean aspect. Where a
+            model's instance branch is poor for a category, its 6D pose is the better one:
+            ``lightproto calibrate --choose-refinement`` picks these on validation data.
         min_points: least inliers of an instance (Progressive-X's 32), >= 6: the extraction's
             label cost, the solver's ``min_inliers`` and the refinement's ``min_points``.
         max_instances: most instances per category.
@@ -177,6 +181,7 @@ class DetectorOptions:
     pnp_threshold_cells: float = 2.0
     refine_threshold_cells: float = 2.0
     refine_points: str = "instance"
+    refine_categories: tuple[str, ...] | None = None
     min_points: int = 32
     max_instances: int = 10
     categories: tuple[str, ...] | None = None
@@ -222,10 +227,12 @@ class DetectorOptions:
             check_range("cross_category_iou", self.cross_category_iou, 0.0, 1.0, low_open=True)
         if self.threads is not None:
             check_range("threads", self.threads, 1, MAX_THREADS, integer=True)
-        if self.categories is not None:
-            if isinstance(self.categories, str) or not all(isinstance(c, str) for c in self.categories):
-                raise InputError(f"categories must be a sequence of names, got {self.categories!r}")
-            object.__setattr__(self, "categories", tuple(self.categories))
+        for name in ("categories", "refine_categories"):
+            names = getattr(self, name)
+            if names is not None:
+                if isinstance(names, str) or not all(isinstance(c, str) for c in names):
+                    raise InputError(f"{name} must be a sequence of names, got {names!r}")
+                object.__setattr__(self, name, tuple(names))
         for (stage, name), source in SET_BY_DETECTOR.items():
             nested = getattr(self, stage)
             if nested is None:
