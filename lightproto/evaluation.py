@@ -324,7 +324,8 @@ def calibrate_similarity(
     n = len(dataset) if limit is None else min(len(dataset), int(limit))
     if n < 1:
         raise InputError(f"dataset must hold at least one image to calibrate on, got {len(dataset)} (limit {limit})")
-    solos = {t: detector.with_options(similarity_threshold=t, instance_similarity_threshold=t) for t in ts}
+    # Average precision ranks every candidate: a calibrated file's min_score must not filter them here.
+    solos = {t: detector.with_options(similarity_threshold=t, instance_similarity_threshold=t, min_score=0.0) for t in ts}
     for k in tqdm(range(n), disable=not progress, desc="calibrate", unit="img"):
         sample = dataset[k]
         fm = detector.features(sample.image)
@@ -380,9 +381,9 @@ def calibrate_refinement(
     n = len(dataset) if limit is None else min(len(dataset), int(limit))
     if n < 1:
         raise InputError(f"dataset must hold at least one image to calibrate on, got {len(dataset)} (limit {limit})")
-    on = detector.with_options(refine=True if detector.options.refine is None else detector.options.refine,
-                               refine_categories=None)
-    off = detector.with_options(refine=False)
+    refine = True if detector.options.refine is None else detector.options.refine
+    on = detector.with_options(refine=refine, refine_categories=None, min_score=0.0)  # AP ranks every candidate
+    off = detector.with_options(refine=False, min_score=0.0)
     records: dict[str, list[dict[str, Any]]] = {"9d": [], "6d": []}
     for k in tqdm(range(n), disable=not progress, desc="calibrate 9D", unit="img"):
         sample = dataset[k]

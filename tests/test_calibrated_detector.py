@@ -123,6 +123,24 @@ def test_evaluation_ignores_min_score(raw_detector):
         assert len(ra["pred_scores"]) > 0
 
 
+def test_calibration_steps_ignore_min_score():
+    """t2 and the 9D choice rank every candidate, as AP does: a calibrated file's min_score must not filter them.
+
+    Exact equality holds because both runs do the same computation in one process.
+    """
+    from lightproto.evaluation import calibrate_refinement, calibrate_similarity
+
+    ds = NOCSDataset(DEMO, split="demo")
+    det = Detector.load("default", min_score=0.0)
+    strict = det.with_options(min_score=0.99)  # would drop every detection of the demo images
+    _, table = calibrate_similarity(det, ds, thresholds=(0.5,), limit=4, progress=False)
+    assert table[0.5]["NIoU25"] > 0.0
+    assert calibrate_similarity(strict, ds, thresholds=(0.5,), limit=4, progress=False)[1] == table
+    refined, rtable = calibrate_refinement(det, ds, limit=4, progress=False)
+    assert any(row["9d"] > 0.0 or row["6d"] > 0.0 for row in rtable.values())
+    assert calibrate_refinement(strict, ds, limit=4, progress=False) == (refined, rtable)
+
+
 def test_score_evidence_labels_and_counts(raw_detector):
     from lightproto.calibration import label_detections
     from lightproto.data.results import record_from_sample
