@@ -144,6 +144,13 @@ def _one_image_val_split(data_root: Path) -> Path:
     return root
 
 
+def _calibrate_one_image(model_path: Path, tmp_path: Path, out: Path) -> list[str]:
+    """``lightproto calibrate`` arguments for t2 0.5 on a fresh one-image val split under ``tmp_path``."""
+    _one_image_val_split(tmp_path)
+    return ["calibrate", "--model", str(model_path), "--data", str(tmp_path), "--split", "val", "--images", "1",
+            "--thresholds", "0.5", "--no-progress", "--out", str(out)]
+
+
 def test_calibrate_writes_a_model_with_the_chosen_threshold(model_path, tmp_path, capsys):
     from lightproto.detector import Detector
 
@@ -167,10 +174,8 @@ def test_calibrate_writes_a_model_with_the_chosen_threshold(model_path, tmp_path
 def test_calibrate_set_options_reach_the_calibrated_file(model_path, tmp_path, capsys):
     from lightproto.detector import Detector
 
-    _one_image_val_split(tmp_path)
     out = tmp_path / "calibrated.pt"
-    args = ["calibrate", "--model", str(model_path), "--data", str(tmp_path), "--split", "val", "--images", "1",
-            "--thresholds", "0.5", "--no-progress", "--out", str(out)]
+    args = _calibrate_one_image(model_path, tmp_path, out)
     assert main([*args, "--set", "refine_points=mean", "--set", "refine_threshold_cells=1.5"]) == 0
     o = Detector.load(out).options
     assert (o.refine_points, o.refine_threshold_cells, o.similarity_threshold) == ("mean", 1.5, 0.5)
@@ -183,10 +188,8 @@ def test_calibrate_set_options_reach_the_calibrated_file(model_path, tmp_path, c
 def test_calibrate_choose_refinement_writes_the_choice(model_path, tmp_path, capsys):
     from lightproto.detector import Detector
 
-    _one_image_val_split(tmp_path)
     out = tmp_path / "calibrated.pt"
-    args = ["calibrate", "--model", str(model_path), "--data", str(tmp_path), "--split", "val", "--images", "1",
-            "--thresholds", "0.5", "--no-progress", "--out", str(out)]
+    args = _calibrate_one_image(model_path, tmp_path, out)
     assert main([*args, "--choose-refinement"]) == 0
     assert "9D 10deg0.5d" in capsys.readouterr().out
     det = Detector.load(out)
