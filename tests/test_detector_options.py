@@ -122,7 +122,7 @@ def test_asdict_round_trip(solver):
         ({"extract": {"nope": 1}}, "extract fields must be among"),
         ({"fg_threshold": 1.5}, "fg_threshold"),
         ({"min_points": 5}, "min_points"),
-        ({"refine_points": "both"}, "refine_points must be one of instance, mean"),
+        ({"refine_points": "both"}, "refine_points must be one of .instance., .mean."),
     ],
 )
 def test_bad_options_raise_input_error(kwargs, match):

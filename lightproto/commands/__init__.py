@@ -35,7 +35,7 @@ def detector_overrides(pairs: list[str], threads: int | None = None, solver: str
 
     Args:
         pairs: ``KEY=VALUE`` strings; VALUE is parsed as JSON (lists become tuples), else
-            kept as a string; ``categories`` also takes a comma-separated list of names.
+            kept as a string; ``categories`` and ``refine_categories`` also take a comma-separated list of names.
         threads: ``--threads``, or None.
         solver: ``--solver``, or None; it wins over ``--set solver=...``.
 
@@ -48,8 +48,8 @@ def detector_overrides(pairs: list[str], threads: int | None = None, solver: str
     Example:
         >>> detector_overrides(["similarity_threshold=0.5", "solver=colmap", "cross_category_iou=null"], 2)
         {'similarity_threshold': 0.5, 'solver': 'colmap', 'cross_category_iou': None, 'threads': 2}
-        >>> detector_overrides(["categories=mug,bowl"], solver="usac")
-        {'categories': ('mug', 'bowl'), 'solver': 'usac'}
+        >>> detector_overrides(["categories=mug,bowl", "refine_categories=can"], solver="usac")
+        {'categories': ('mug', 'bowl'), 'refine_categories': ('can',), 'solver': 'usac'}
     """
     from ..detector import DetectorOptions
     from ..errors import InputError
@@ -67,7 +67,7 @@ def detector_overrides(pairs: list[str], threads: int | None = None, solver: str
             out[key] = json.loads(text)
         except json.JSONDecodeError:
             out[key] = text
-        if key == "categories" and isinstance(out[key], str):
+        if key in ("categories", "refine_categories") and isinstance(out[key], str):
             out[key] = tuple(c.strip() for c in out[key].split(",") if c.strip())
         if isinstance(out[key], list):
             out[key] = tuple(out[key])

@@ -132,9 +132,9 @@ class DetectorOptions:
             instance's cells; they lie on the unstretched prototype, so the aspect stays
             near the category's mean and the refinement mostly moves R and t. An
             ablation switch: on ``mobilenet-finetuned`` "mean" helped bowls and hurt cans,
-            and the 6-class mean did not change on the SynthNOCS test split (README,
-            "Real photos"). ``lightproto calibrate --set refine_points=mean`` stores it in
-            a model file.
+            and the 6-class mean did not change on the SynthNOCS test split
+            (``docs/mobilenet_run/inference_options_stage6.txt``).
+            ``lightproto calibrate --set refine_points=mean`` stores it in a model file.
         refine_categories: category names whose detections get the 9D refinement (None =
             all); the others keep their 6D pose and the category's mean aspect. Where a
             model's instance branch is poor for a category, its 6D pose is the better one:
@@ -215,8 +215,7 @@ class DetectorOptions:
     def _validate(self) -> None:
         check_range("pnp_threshold_cells", self.pnp_threshold_cells, 0.0, None, low_open=True)
         check_range("refine_threshold_cells", self.refine_threshold_cells, 0.0, None, low_open=True)
-        if self.refine_points not in REFINE_POINTS:
-            raise InputError(f"refine_points must be one of {', '.join(REFINE_POINTS)}, got {self.refine_points!r}")
+        check_choice("refine_points", self.refine_points, REFINE_POINTS)
         check_range("min_points", self.min_points, 6, C_INT_MAX, integer=True)
         check_range("max_instances", self.max_instances, 1, C_INT_MAX, integer=True)
         check_range("seed", self.seed, 0, 2**31 - 1, integer=True)
