@@ -45,6 +45,7 @@ __all__ = [
     "restrict_matches",
     "calibrate_similarity",
     "calibrate_refinement",
+    "REFINEMENT_MODES",
     "ScoreEvidence",
     "collect_score_evidence",
 ]
@@ -346,20 +347,28 @@ def calibrate_similarity(
     return best, table
 
 
+#: The ways :func:`calibrate_refinement` tries to finish a category's poses, in the order that
+#: breaks ties: the 9D refinement as the options give it (joint second stage by default), the
+#: refinement with the aspect of its first stage kept (R, t only after it), and the 6D pose.
+REFINEMENT_MODES: tuple[str, ...] = ("9d", "9d-rt", "6d")
+
+
 def calibrate_refinement(
     detector: Any,
     dataset: IndexedSamples,
     metric: str = "10deg0.5d",
     limit: int | None = 50,
     progress: bool = True,
-) -> tuple[tuple[str, ...], dict[str, dict[str, float]]]:
-    """Choose, per category, whether the 9D refinement beats the 6D pose on a validation split.
+) -> tuple[dict[str, str], dict[str, dict[str, float]]]:
+    """Choose, per category, how its poses are finished: 9D refinement, 9D with the aspect fixed, or 6D.
 
     The refinement fits the instance branch's correspondences (PAPER_NOTES D.3). Where a
     model's instance branch is poor for a category, the 6D pose with the category's mean
-    aspect scores higher, and the refinement is better left off there
-    (:attr:`~lightproto.detector.DetectorOptions.refine_categories`). Each image is matched
-    once and solved twice, with the refinement on for every category and off for all.
+    aspect scores higher (:attr:`~lightproto.detector.DetectorOptions.refine_categories`);
+    where it is noisy, keeping the aspect of the first stage and refining only R and t can
+    beat the joint second stage (:attr:`~lightproto.detector.DetectorOptions.refine_fixed_aspect`).
+    Each image is matched once and solved in each mode of :data:`REFINEMENT_MODES`, for every
+    category at once.
 
     Args:
         detector: the detector to calibrate (its other options are kept).
@@ -369,10 +378,10 @@ def calibrate_refinement(
         progress: show a progress bar.
 
     Returns:
-        ``(refined, {category: {"9d": percent, "6d": percent}})``: the detector's categories
-        whose metric with the refinement is at least the one without (ties and categories
-        absent from the data keep it, as the paper does), in model order, and the table of
-        the categories present.
+        ``(choice, table)``: ``choice`` maps each of the detector's categories to its best mode
+        by ``metric`` (ties go to the earlier mode of :data:`REFINEMENT_MODES`; categories absent
+        from the data keep "9d", as the paper does); ``table`` maps each category present
+        to ``{mode: percent}``.
 
     Raises:
         InputError: for no images.
@@ -386,21 +395,27 @@ def calibrate_refinement(
     if n < 1:
         raise InputError(f"dataset must hold at least one image to calibrate on, got {len(dataset)} (limit {limit})")
     refine = True if detector.options.refine is None else detector.options.refine
-    on = detector.with_options(refine=refine, refine_categories=None, min_score=0.0)  # AP ranks every candidate
-    off = detector.with_options(refine=False, min_score=0.0)
-    records: dict[str, list[dict[str, Any]]] = {"9d": [], "6d": []}
+    common = {"min_score": 0.0, "refine_categories": None}  # AP ranks every candidate
+    solvers = {
+        "9d": detector.with_options(refine=refine, refine_fixed_aspect=None, **common),
+        "9d-rt": detector.with_options(refine=refine, refine_fixed_aspect=tuple(detector.categories), **common),
+        "6d": detector.with_options(refine=False, **common),
+    }
+    records: dict[str, list[dict[str, Any]]] = {mode: [] for mode in REFINEMENT_MODES}
     for k in tqdm(range(n), disable=not progress, desc="calibrate 9D", unit="img"):
         sample = dataset[k]
-        matches, _, cell = on.match(sample.image)
+        matches, _, cell = solvers["9d"].match(sample.image)
         truth = record_from_sample(sample, image_id=k)
-        for key, solver in (("9d", on), ("6d", off)):
-            dets = solver.solve(matches, sample.camera, cell, sample.image)
-            records[key].append({**truth, **detections_to_record(dets, CATEGORIES)})
+        for mode in REFINEMENT_MODES:
+            dets = solvers[mode].solve(matches, sample.camera, cell, sample.image)
+            records[mode].append({**truth, **detections_to_record(dets, CATEGORIES)})
     present = {CATEGORIES[int(c) - 1] for r in records["9d"] for c in r["gt_class_ids"]}
-    per_class = {key: evaluate(recs).to_dict()["scale_agnostic"]["per_class"] for key, recs in records.items()}
-    table = {c: {key: per_class[key][c][metric] for key in ("9d", "6d")} for c in detector.categories if c in present}
-    refined = tuple(c for c in detector.categories if c not in table or table[c]["9d"] >= table[c]["6d"])
-    return refined, table
+    per_class = {mode: evaluate(recs).to_dict()["scale_agnostic"]["per_class"] for mode, recs in records.items()}
+    table = {c: {mode: per_class[mode][c][metric] for mode in REFINEMENT_MODES}
+             for c in detector.categories if c in present}
+    choice = {c: max(REFINEMENT_MODES, key=lambda m: (table[c][m], -REFINEMENT_MODES.index(m))) if c in table else "9d"
+              for c in detector.categories}
+    return choice, table
 
 
 @dataclasses.dataclass(frozen=True)

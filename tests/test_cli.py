@@ -191,13 +191,14 @@ def test_calibrate_choose_refinement_writes_the_choice(model_path, tmp_path, cap
     out = tmp_path / "calibrated.pt"
     args = _calibrate_one_image(model_path, tmp_path, out)
     assert main([*args, "--choose-refinement"]) == 0
-    assert "9D 10deg0.5d" in capsys.readouterr().out
+    assert "9D R,t only" in capsys.readouterr().out
     det = Detector.load(out)
-    choice = det.meta["refinement_choice"]
-    assert choice["table"] and set(choice["table"]) <= set(det.categories)
-    refined = tuple(choice["refined"])
-    expected = None if refined == det.categories or not refined else refined
-    assert det.options.refine_categories == expected and (det.options.refine is None) == (not refined)
+    choice = det.meta["refinement_choice"]["choice"]
+    assert set(choice) == set(det.categories) and set(choice.values()) <= {"9d", "9d-rt", "6d"}
+    refined = tuple(c for c in det.categories if choice[c] != "6d")
+    fixed = tuple(c for c in det.categories if choice[c] == "9d-rt")
+    assert det.options.refine_categories == (None if len(refined) in (0, len(det.categories)) else refined)
+    assert det.options.refine_fixed_aspect == (fixed or None) and (det.options.refine is None) == (not refined)
     assert main(["calibrate", "--model", str(model_path), "--score-data", f"{tmp_path}::val", "--choose-refinement",
                  "--out", str(tmp_path / "z.pt")]) == 2
     assert "--choose-refinement needs --data" in capsys.readouterr().err

@@ -281,18 +281,52 @@ def test_calibrate_similarity_returns_a_candidate_and_table(tiny_model, cuboid_d
         calibrate_similarity(det, NOCSDataset(root, camera=CAM), thresholds=(), limit=1, progress=False)
 
 
-def test_calibrate_refinement_returns_the_categories_and_table(tiny_model, cuboid_dataset):
-    from lightproto.evaluation import calibrate_refinement
+def test_calibrate_refinement_returns_a_mode_per_category_and_table(tiny_model, cuboid_dataset):
+    from lightproto.evaluation import REFINEMENT_MODES, calibrate_refinement
 
     root, truth = cuboid_dataset
     det = Detector.load(tiny_model)
-    refined, table = calibrate_refinement(det, NOCSDataset(root, camera=CAM), limit=2, progress=False)
+    choice, table = calibrate_refinement(det, NOCSDataset(root, camera=CAM), limit=2, progress=False)
     assert set(table) == {det.categories[int(c)] for k in range(2) for c in truth[k][0]}  # the categories present
-    assert all(set(row) == {"9d", "6d"} and all(0.0 <= v <= 100.0 for v in row.values()) for row in table.values())
-    # A category keeps the refinement unless the 6D pose scores higher; absent ones keep it too.
-    assert refined == tuple(c for c in det.categories if c not in table or table[c]["9d"] >= table[c]["6d"])
+    assert all(set(row) == set(REFINEMENT_MODES) and all(0.0 <= v <= 100.0 for v in row.values())
+               for row in table.values())
+    # Each category present gets its best mode (ties to the earlier one); absent ones keep the paper's 9D.
+    assert set(choice) == set(det.categories)
+    for c, mode in choice.items():
+        if c not in table:
+            assert mode == "9d"
+        else:
+            best = max(table[c].values())
+            assert table[c][mode] == best and all(table[c][m] < best for m in REFINEMENT_MODES[: REFINEMENT_MODES.index(mode)])
     with pytest.raises(InputError, match="at least one image"):
         calibrate_refinement(det, NOCSDataset(root, camera=CAM), limit=0, progress=False)
+
+
+def test_refine_fixed_aspect_is_joint_aspect_off_for_those_categories(tiny_model, cuboid_dataset):
+    from lightproto.solvers import RefineOptions
+
+    root, _ = cuboid_dataset
+    sample = next(iter(NOCSDataset(root, camera=CAM)))
+    det = Detector.load(tiny_model)
+    matches = oracle_matches(sample, det.bank, 4, (120, 160))
+
+    def poses(d):
+        return {x.category: (x.rotation, x.size_normalized) for x in d.solve(matches, sample.camera, 4.0)}
+
+    joint, every = poses(det), poses(det.with_options(refine_fixed_aspect=det.categories))
+    off = poses(det.with_options(refine=RefineOptions(joint_aspect=False)))
+    assert set(joint) == set(every) == set(off) and len(joint) >= 2
+    for c in joint:  # all fixed = joint_aspect off everywhere, exactly (the same computation)
+        np.testing.assert_array_equal(every[c][0], off[c][0])
+        np.testing.assert_array_equal(every[c][1], off[c][1])
+    one = sorted(joint)[0]
+    mixed = poses(det.with_options(refine_fixed_aspect=(one,)))
+    np.testing.assert_allclose(mixed[one][0], off[one][0], atol=1e-9)
+    for c in set(joint) - {one}:
+        np.testing.assert_allclose(mixed[c][0], joint[c][0], atol=1e-9)
+    assert not np.allclose(joint[one][1], off[one][1], atol=1e-12) or not np.allclose(joint[one][0], off[one][0], atol=1e-12)
+    with pytest.raises(InputError, match="refine_fixed_aspect must be among"):
+        Detector.load(tiny_model, refine_fixed_aspect=("cup",))
 
 
 def test_with_options_shares_model_and_validates(tiny_model):

@@ -4,8 +4,9 @@ Two steps, each optional, on validation data (never the test split, never the pr
 real test photos):
 
 1. ``--data ROOT --split S``: choose t2 by a detection metric on a validation split; with
-   ``--choose-refinement``, then also choose per category whether the 9D refinement beats
-   the 6D pose by the same metric (``refine_categories``).
+   ``--choose-refinement``, then also choose per category by the same metric how its poses
+   are finished: the 9D refinement, the same with the aspect of its first stage kept, or the
+   6D pose (``refine_categories``, ``refine_fixed_aspect``).
 2. ``--score-data ROOT::SPLIT ...``: fit the map from a detection's raw evidence to the
    probability that it is right (:mod:`lightproto.calibration`) on validation images with
    objects and object-free ones, report its reliability out of fold (two folds by image),
@@ -44,8 +45,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--metric", default="10deg0.5d", choices=("NIoU25", "NIoU50", "5deg0.2d", "10deg0.5d"),
                    help="metric to maximise (UniDP, scale-agnostic 6-class mean; default 10deg0.5d)")
     p.add_argument("--choose-refinement", action="store_true",
-                   help="with --data: also choose, per category, whether the 9D refinement beats the 6D pose "
-                   "by --metric on the same images (writes refine_categories)")
+                   help="with --data: also choose, per category, the 9D refinement, the 9D refinement with its "
+                   "first stage's aspect kept, or the 6D pose, by --metric on the same images "
+                   "(writes refine_categories and refine_fixed_aspect)")
     p.add_argument("--score-data", nargs="+", default=None, metavar="ROOT::SPLIT",
                    help="datasets for the score calibration: validation images with objects and object-free ones, "
                    "e.g. data/synth::valphoto data/synth::negval")
@@ -107,18 +109,22 @@ def run(args: argparse.Namespace) -> int:
         detector = detector.with_options(similarity_threshold=best, instance_similarity_threshold=best)
         summary["similarity_threshold"] = best
     if args.choose_refinement:
-        refined, rtable, images = _choose_refinement(detector, args)
+        choice, rtable, images = _choose_refinement(detector, args)
+        refined = [c for c in detector.categories if choice[c] != "6d"]
+        fixed = [c for c in detector.categories if choice[c] == "9d-rt"]
         if not refined:  # the 6D pose wins everywhere: no refinement at all
             mf.inference["refine"] = False
         elif detector.options.refine is None:  # the file had it off; the choice turns it on
             mf.inference["refine"] = True
-        mf.inference["refine_categories"] = None if refined == tuple(detector.categories) or not refined else list(refined)
+        mf.inference["refine_categories"] = None if len(refined) in (0, len(detector.categories)) else refined
+        mf.inference["refine_fixed_aspect"] = fixed or None
         mf.meta["refinement_choice"] = {
             "data": str(args.data), "split": args.split, "images": images, "metric": args.metric,
-            "table": rtable, "refined": list(refined),
+            "table": rtable, "choice": choice,
         }
-        detector = detector.with_options(**{k: mf.inference[k] for k in ("refine", "refine_categories") if k in mf.inference})
-        summary["refine_categories"] = list(refined)
+        keys = ("refine", "refine_categories", "refine_fixed_aspect")
+        detector = detector.with_options(**{k: mf.inference[k] for k in keys if k in mf.inference})
+        summary["refinement"] = choice
     if args.score_data is not None:
         calibration = _calibrate_scores(detector, args)
         mf.meta["score_calibration"] = calibration.to_dict()
@@ -154,18 +160,20 @@ def _calibrate_threshold(detector, args: argparse.Namespace) -> tuple[float, dic
     return best, table, min(args.images, len(dataset))
 
 
-def _choose_refinement(detector, args: argparse.Namespace) -> tuple[tuple[str, ...], dict, int]:
-    """Step 1b: per category, the 9D refinement or the 6D pose; prints the table, returns the choice."""
+def _choose_refinement(detector, args: argparse.Namespace) -> tuple[dict[str, str], dict, int]:
+    """Step 1b: per category, the 9D refinement, the same with the aspect fixed, or the 6D pose; prints the table."""
     from ..data import NOCSDataset
-    from ..evaluation import calibrate_refinement
+    from ..evaluation import REFINEMENT_MODES, calibrate_refinement
 
     dataset = NOCSDataset(args.data, split=args.split)
-    refined, table = calibrate_refinement(detector, dataset, metric=args.metric, limit=args.images,
-                                          progress=not args.no_progress)
-    print(f"\n{'category':<10}{'9D ' + args.metric:>16}{'6D ' + args.metric:>16}")
+    choice, table = calibrate_refinement(detector, dataset, metric=args.metric, limit=args.images,
+                                         progress=not args.no_progress)
+    names = {"9d": "9D", "9d-rt": "9D R,t only", "6d": "6D"}
+    print(f"\n{args.metric} per category:")
+    print(f"{'category':<10}" + "".join(f"{names[m]:>14}" for m in REFINEMENT_MODES) + "  chosen")
     for c, row in table.items():
-        print(f"{c:<10}{row['9d']:>16.1f}{row['6d']:>16.1f}" + ("" if c in refined else "  <- 6D kept"))
-    return refined, table, min(args.images, len(dataset))
+        print(f"{c:<10}" + "".join(f"{row[m]:>14.1f}" for m in REFINEMENT_MODES) + f"  {names[choice[c]]}")
+    return choice, table, min(args.images, len(dataset))
 
 
 def _calibrate_scores(detector, args: argparse.Namespace):

@@ -50,7 +50,7 @@ from ..matching import CategoryMatches, match_features
 from ..types import F64, Camera, Detection, PoseHypothesis
 from ..validation import as_image, check_range
 from .model import load_model
-from .options import DetectorOptions
+from .options import CATEGORY_LISTS, DetectorOptions
 from .scoring import detection_score
 
 if TYPE_CHECKING:
@@ -136,7 +136,7 @@ class Detector:
             raise InputError(f"score_calibration must be a ScoreCalibration or None, got {describe(score_calibration)}")
         #: Map from raw scores to P(right) (:mod:`lightproto.calibration`), from the model file; None = raw scores.
         self.score_calibration = score_calibration
-        for name in ("categories", "refine_categories"):
+        for name in CATEGORY_LISTS:
             unknown = [c for c in getattr(self.options, name) or () if c not in bank.categories]
             if unknown:
                 raise InputError(f"{name} must be among {list(bank.categories)}, got unknown {unknown}")
@@ -182,7 +182,7 @@ class Detector:
         bad = sorted(set(overrides) - known)
         if bad:
             raise InputError(f"overrides must be DetectorOptions fields {sorted(known)}, got unknown {bad}")
-        for name in ("categories", "refine_categories"):
+        for name in CATEGORY_LISTS:
             unknown = [c for c in getattr(parts.options, name) or () if c not in parts.bank.categories]
             if unknown and name not in overrides:
                 raise ModelError(
@@ -191,7 +191,7 @@ class Detector:
         opts = dict(overrides)
         if solver is not None:
             opts["solver"] = solver
-        for name in ("categories", "refine_categories"):
+        for name in CATEGORY_LISTS:
             if isinstance(opts.get(name), list):
                 opts[name] = tuple(opts[name])
         options = dataclasses.replace(parts.options, **opts)  # the caller's keywords on top of the file's
@@ -449,7 +449,8 @@ class Detector:
         t1 = time.perf_counter()
         if ropts is not None:  # every instance of every category in one vectorised refinement
             refined_ids = None if o.refine_categories is None else {self.bank.index(c) for c in o.refine_categories}
-            poses = _refined_poses(extracted, K, ropts, o.refine_points, refined_ids)
+            fixed_ids = {self.bank.index(c) for c in o.refine_fixed_aspect or ()}
+            poses = _refined_poses(extracted, K, ropts, o.refine_points, refined_ids, fixed_ids)
         else:
             poses = [[(h.rotation, h.translation, np.ones(3), False) for h in hyps] for _, hyps in extracted]
         spent = {"pose6d": t1 - t0, "refine9d": time.perf_counter() - t1}
@@ -531,6 +532,7 @@ def _refined_poses(
     ropts: RefineOptions,
     points: str = "instance",
     category_ids: set[int] | None = None,
+    fixed_aspect_ids: set[int] | None = None,
 ) -> list[list[tuple[F64, F64, F64, bool]]]:
     """``(R, t, deformation, refined)`` of each category's 6D hypotheses after the 9D refinement.
 
@@ -538,7 +540,8 @@ def _refined_poses(
     (``refine_9d`` selects among them by residual): the instance branch's valid matches
     there (``points="instance"``) or all of the mean branch's (``"mean"``,
     :attr:`DetectorOptions.refine_points`). Categories outside ``category_ids`` (None: all)
-    keep their 6D poses. All instances of the image go into one
+    keep their 6D poses; those in ``fixed_aspect_ids`` are refined with ``joint_aspect``
+    off (:attr:`DetectorOptions.refine_fixed_aspect`). All instances of the image go into one
     vectorised :func:`~lightproto.solvers.refine_9d_many` (the categories' points side by
     side, each instance masked to its own category), so the cost of the refinement hardly
     grows with the number of instances; one with fewer usable points keeps its 6D pose.
@@ -566,12 +569,20 @@ def _refined_poses(
                 masks.append(mask)
     if not jobs:
         return out
-    hyp_of = [extracted[c][1][i] for c, i in jobs]
-    refined = refine_9d_many(
-        np.concatenate([m.points2d for m, _ in extracted]),
-        np.concatenate([m.points3d_instance if points == "instance" else m.points3d for m, _ in extracted]),
-        K, [h.rotation for h in hyp_of], [h.translation for h in hyp_of], np.stack(masks), ropts,
-    )
+    p2 = np.concatenate([m.points2d for m, _ in extracted])
+    p3 = np.concatenate([m.points3d_instance if points == "instance" else m.points3d for m, _ in extracted])
+    fixed = np.array([extracted[c][0].category_id in (fixed_aspect_ids or ()) for c, _ in jobs], dtype=bool)
+    refined: list[Any] = [None] * len(jobs)
+    # One vectorised call per kind of second stage: joint (the options') and R, t only.
+    for group, group_opts in ((~fixed, ropts), (fixed, dataclasses.replace(ropts, joint_aspect=False))):
+        idx = np.flatnonzero(group)
+        if len(idx) == 0:
+            continue
+        hyps = [extracted[jobs[k][0]][1][jobs[k][1]] for k in idx]
+        results = refine_9d_many(p2, p3, K, [h.rotation for h in hyps], [h.translation for h in hyps],
+                                 np.stack([masks[k] for k in idx]), group_opts)
+        for k, r9 in zip(idx, results, strict=True):
+            refined[k] = r9
     for (c, i), r9 in zip(jobs, refined, strict=True):
         out[c][i] = (r9.rotation, r9.translation, r9.deformation, r9.refined)
     return out

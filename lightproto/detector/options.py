@@ -39,7 +39,10 @@ from ..validation import C_INT_MAX, check_choice, check_range
 if TYPE_CHECKING:
     from ..solvers import ColmapOptions, ExtractOptions, PoseSolver, RefineOptions, UsacOptions
 
-__all__ = ["DetectorOptions", "FLAT_OPTIONS", "SET_BY_DETECTOR", "MAX_THREADS", "REFINE_POINTS"]
+__all__ = ["DetectorOptions", "FLAT_OPTIONS", "SET_BY_DETECTOR", "MAX_THREADS", "REFINE_POINTS", "CATEGORY_LISTS"]
+
+#: The :class:`DetectorOptions` fields that hold category names (validated against a model's categories).
+CATEGORY_LISTS: tuple[str, ...] = ("categories", "refine_categories", "refine_fixed_aspect")
 
 #: Values of :attr:`DetectorOptions.refine_points`: the branch whose correspondences the 9D
 #: refinement fits.
@@ -139,6 +142,11 @@ class DetectorOptions:
             all); the others keep their 6D pose and the category's mean aspect. Where a
             model's instance branch is poor for a category, its 6D pose is the better one:
             ``lightproto calibrate --choose-refinement`` picks these on validation data.
+        refine_fixed_aspect: category names whose refinement keeps the aspect of its first
+            stage and refines only R and t in the second (``RefineOptions.joint_aspect``
+            False for them; None = none, ``refine.joint_aspect`` decides for all). With
+            noisy correspondences the joint fit trades aspect against rotation;
+            ``lightproto calibrate --choose-refinement`` picks these too.
         min_points: least inliers of an instance (Progressive-X's 32), >= 6: the extraction's
             label cost, the solver's ``min_inliers`` and the refinement's ``min_points``.
         max_instances: most instances per category.
@@ -182,6 +190,7 @@ class DetectorOptions:
     refine_threshold_cells: float = 2.0
     refine_points: str = "instance"
     refine_categories: tuple[str, ...] | None = None
+    refine_fixed_aspect: tuple[str, ...] | None = None
     min_points: int = 32
     max_instances: int = 10
     categories: tuple[str, ...] | None = None
@@ -226,7 +235,7 @@ class DetectorOptions:
             check_range("cross_category_iou", self.cross_category_iou, 0.0, 1.0, low_open=True)
         if self.threads is not None:
             check_range("threads", self.threads, 1, MAX_THREADS, integer=True)
-        for name in ("categories", "refine_categories"):
+        for name in CATEGORY_LISTS:
             names = getattr(self, name)
             if names is not None:
                 if isinstance(names, str) or not all(isinstance(c, str) for c in names):
