@@ -232,7 +232,8 @@ def load_model_file(path: str | os.PathLike[str]) -> ModelFile:
         payload = torch.load(p, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as exc:
         raise ModelError(_unpickling_message(exc, name)) from None
-    except (zipfile.BadZipFile, RuntimeError, EOFError, ValueError, OSError, TypeError, AttributeError) as exc:
+    except (zipfile.BadZipFile, RuntimeError, EOFError, ValueError, OSError, TypeError, AttributeError,
+            KeyError, IndexError) as exc:  # KeyError: a corrupt pickle memo reference in torch's restricted unpickler
         first = (str(exc).strip().splitlines() or [type(exc).__name__])[0][:200]
         raise ModelError(f"{name} is not a readable lightproto model file: {first}") from None
     if not isinstance(payload, dict) or payload.get("format") != _FORMAT:

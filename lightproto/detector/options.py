@@ -238,7 +238,9 @@ class DetectorOptions:
         for name in CATEGORY_LISTS:
             names = getattr(self, name)
             if names is not None:
-                if isinstance(names, str) or not all(isinstance(c, str) for c in names):
+                if isinstance(names, str) or not isinstance(names, (list, tuple)) or not all(
+                    isinstance(c, str) for c in names
+                ):
                     raise InputError(f"{name} must be a sequence of names, got {names!r}")
                 object.__setattr__(self, name, tuple(names))
         for (stage, name), source in SET_BY_DETECTOR.items():
