@@ -35,7 +35,8 @@ def detector_overrides(pairs: list[str], threads: int | None = None, solver: str
 
     Args:
         pairs: ``KEY=VALUE`` strings; VALUE is parsed as JSON (lists become tuples), else
-            kept as a string; ``categories`` and ``refine_categories`` also take a comma-separated list of names.
+            kept as a string; the category-name options (``categories``, ``refine_categories``,
+            ``refine_fixed_aspect``) also take a comma-separated list of names.
         threads: ``--threads``, or None.
         solver: ``--solver``, or None; it wins over ``--set solver=...``.
 
@@ -52,6 +53,7 @@ def detector_overrides(pairs: list[str], threads: int | None = None, solver: str
         {'categories': ('mug', 'bowl'), 'refine_categories': ('can',), 'solver': 'usac'}
     """
     from ..detector import DetectorOptions
+    from ..detector.options import CATEGORY_LISTS
     from ..errors import InputError
 
     known = DetectorOptions.field_names()
@@ -67,7 +69,7 @@ def detector_overrides(pairs: list[str], threads: int | None = None, solver: str
             out[key] = json.loads(text)
         except json.JSONDecodeError:
             out[key] = text
-        if key in ("categories", "refine_categories") and isinstance(out[key], str):
+        if key in CATEGORY_LISTS and isinstance(out[key], str):
             out[key] = tuple(c.strip() for c in out[key].split(",") if c.strip())
         if isinstance(out[key], list):
             out[key] = tuple(out[key])

@@ -191,9 +191,6 @@ class Detector:
         opts = dict(overrides)
         if solver is not None:
             opts["solver"] = solver
-        for name in CATEGORY_LISTS:
-            if isinstance(opts.get(name), list):
-                opts[name] = tuple(opts[name])
         options = dataclasses.replace(parts.options, **opts)  # the caller's keywords on top of the file's
         stored = parts.meta.get("score_calibration")
         try:
@@ -541,10 +538,11 @@ def _refined_poses(
     there (``points="instance"``) or all of the mean branch's (``"mean"``,
     :attr:`DetectorOptions.refine_points`). Categories outside ``category_ids`` (None: all)
     keep their 6D poses; those in ``fixed_aspect_ids`` are refined with ``joint_aspect``
-    off (:attr:`DetectorOptions.refine_fixed_aspect`). All instances of the image go into one
-    vectorised :func:`~lightproto.solvers.refine_9d_many` (the categories' points side by
-    side, each instance masked to its own category), so the cost of the refinement hardly
-    grows with the number of instances; one with fewer usable points keeps its 6D pose.
+    off (:attr:`DetectorOptions.refine_fixed_aspect`). The instances of the image go into one
+    vectorised :func:`~lightproto.solvers.refine_9d_many` per kind of second stage (the
+    categories' points side by side, each instance masked to its own category), so the cost
+    of the refinement hardly grows with the number of instances; one with fewer usable
+    points keeps its 6D pose.
     """
     from ..solvers import refine_9d_many
 

@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import InputError, ModelError
-from .options import CATEGORY_LISTS, DetectorOptions
+from .options import DetectorOptions
 
 __all__ = ["DEFAULT_MODEL", "MAX_INPUT_SIDE", "SHIPPED_MODELS", "ModelParts", "load_model", "model_path"]
 
@@ -129,9 +129,6 @@ def model_defaults(inference: dict[str, Any], path: Path) -> DetectorOptions:
         note = "%s: ignoring the model file's threads=%r (only the caller sets torch threads)"
         log.info(note, path, inference["threads"])
     defaults = {k: v for k, v in inference.items() if k in known}
-    for name in CATEGORY_LISTS:
-        if isinstance(defaults.get(name), list):
-            defaults[name] = tuple(defaults[name])
     try:
         return DetectorOptions(**defaults)
     except (InputError, TypeError, ValueError) as exc:
