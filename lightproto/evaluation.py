@@ -231,9 +231,10 @@ def predict_records(
     # Average precision ranks every detection: a score threshold would cut the curve short.
     detector = detector.with_options(min_score=0.0)
     if source == "oracle":
-        # A model's refine_categories says where its instance branch is too poor for the 9D
-        # refinement; ground-truth correspondences are exact everywhere, so all are refined.
-        detector = detector.with_options(refine_categories=None)
+        # A model's refinement choice (refine_categories, refine_fixed_aspect) says where its
+        # instance branch is too poor or noisy for the full 9D refinement; ground-truth
+        # correspondences are exact everywhere, so every category gets it.
+        detector = detector.with_options(refine_categories=None, refine_fixed_aspect=None)
     solo = detector.with_options(max_instances=1) if roi is not None else None
     bar = tqdm(total=n_total, disable=not progress, desc="evaluate", unit="img")
     for k, sample in enumerate(dataset):

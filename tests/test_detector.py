@@ -237,8 +237,8 @@ def test_oracle_records_score_high_and_roi_modes(oracle_model, cuboid_dataset):
     ds = NOCSDataset(root, camera=CAM)
     records = predict_records(det, ds, source="oracle", progress=False)
     # The oracle refines every category whatever the model's refine_categories (exact correspondences).
-    for a, b in zip(records, predict_records(det.with_options(refine_categories=()), ds, source="oracle",
-                                             progress=False), strict=True):
+    chosen = det.with_options(refine_categories=(), refine_fixed_aspect=det.categories)
+    for a, b in zip(records, predict_records(chosen, ds, source="oracle", progress=False), strict=True):
         np.testing.assert_array_equal(a["pred_scales"], b["pred_scales"])
     per_class = evaluate(records).to_dict()["scale_agnostic"]["per_class"]
     present = {det.categories[c - 1] for r in records for c in r["gt_class_ids"]}
