@@ -430,6 +430,8 @@ class ScoreEvidence:
         right: (N,) bool, category right and NIoU >= 0.25 (:func:`~lightproto.calibration.label_detections`).
         image_ids: (N,) index of the image each detection came from (for folds).
         object_free: (images,) bool, whether each image holds no ground-truth object.
+        evidence: (N, 3) what a 2D verifier says about each detection's box
+            (:func:`~lightproto.verification.box_evidence`), or None when none ran.
     """
 
     raw_scores: np.ndarray
@@ -438,6 +440,7 @@ class ScoreEvidence:
     right: np.ndarray
     image_ids: np.ndarray
     object_free: np.ndarray
+    evidence: np.ndarray | None = None
 
     @property
     def num_images(self) -> int:
@@ -451,7 +454,11 @@ class ScoreEvidence:
 
 
 def collect_score_evidence(
-    detector: Any, datasets: Sequence[Iterable[Any]], limit: int | None = None, progress: bool = True
+    detector: Any,
+    datasets: Sequence[Iterable[Any]],
+    limit: int | None = None,
+    progress: bool = True,
+    verifier: Any = None,
 ) -> ScoreEvidence:
     """Run a detector with raw scores and no score threshold over validation datasets.
 
@@ -463,14 +470,19 @@ def collect_score_evidence(
             calibration that a confident match on a non-object is still wrong.
         limit: at most this many images per dataset.
         progress: show a progress bar.
+        verifier: a 2D verifier, ``image -> Boxes2D`` (:class:`~lightproto.features.ssd.Oidv4Detector`);
+            when given, each detection's :func:`~lightproto.verification.box_evidence` is collected too.
     """
     from tqdm import tqdm
+
+    from .detector.core import detection_boxes_2d
+    from .verification import box_evidence
 
     from .calibration import label_detections
     from .data.results import record_from_sample
 
     raw = detector.with_options(calibrated_scores=False, min_score=0.0)
-    scores, inliers, cats, right, ids = [], [], [], [], []
+    scores, inliers, cats, right, ids, evidence = [], [], [], [], [], []
     k = 0
     free: list[bool] = []
     for ds in datasets:
@@ -485,7 +497,12 @@ def collect_score_evidence(
             inliers.extend(d.num_inliers for d in dets)
             cats.extend(d.category for d in dets)
             ids.extend([k] * len(dets))
+            if verifier is not None:
+                seen = verifier(sample.image)
+                evidence.append(box_evidence(detection_boxes_2d(dets, sample.camera), seen.boxes,
+                                             seen.probabilities, [d.category for d in dets]))
             free.append(len(rec["gt_class_ids"]) == 0)
             k += 1
     return ScoreEvidence(np.asarray(scores, float), np.asarray(inliers, np.int64), tuple(cats),
-                         np.asarray(right, bool), np.asarray(ids, np.int64), np.asarray(free, bool))
+                         np.asarray(right, bool), np.asarray(ids, np.int64), np.asarray(free, bool),
+                         np.concatenate(evidence).reshape(-1, 3) if verifier is not None else None)

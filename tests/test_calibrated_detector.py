@@ -158,6 +158,30 @@ def test_score_evidence_labels_and_counts(raw_detector):
         np.testing.assert_array_equal(ev.right[ev.image_ids == k], label_detections(rec, raw_detector.categories))
 
 
+def test_score_evidence_with_a_verifier_lines_up_with_the_detections(raw_detector):
+    """The verifier's evidence has one row per detection, equal to box_evidence of that image's detections."""
+    from lightproto.detector.core import detection_boxes_2d
+    from lightproto.evaluation import collect_score_evidence
+    from lightproto.features.ssd import SSD_HEAD_FILE, shipped_detector
+    from lightproto.verification import box_evidence
+
+    if not SSD_HEAD_FILE.is_file():
+        pytest.skip("the shipped SSD head is not present")
+    ds = NOCSDataset(DEMO, split="demo")
+    ssd = shipped_detector()
+    ev = collect_score_evidence(raw_detector, [ds], limit=2, progress=False, verifier=ssd)
+    plain = collect_score_evidence(raw_detector, [ds], limit=2, progress=False)
+    assert plain.evidence is None
+    assert ev.evidence is not None and ev.evidence.shape == (len(ev.right), 3)
+    assert np.all((ev.evidence >= 0) & (ev.evidence <= 1))
+    np.testing.assert_array_equal(ev.raw_scores, plain.raw_scores)
+    dets = raw_detector.with_options(calibrated_scores=False, min_score=0.0)(ds[0].image, ds[0].camera)
+    seen = ssd(ds[0].image)
+    want = box_evidence(detection_boxes_2d(dets, ds[0].camera), seen.boxes, seen.probabilities,
+                        [d.category for d in dets])
+    np.testing.assert_allclose(ev.evidence[ev.image_ids == 0], want, atol=1e-6)
+
+
 @pytest.mark.slow
 def test_calibrate_command_fits_scores_and_sets_min_score(tmp_path, capsys):
     from lightproto.cli import main

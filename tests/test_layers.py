@@ -45,6 +45,7 @@ LAYERS: dict[str, int] = {
     "lightproto.metrics": 3,
     "lightproto.solvers": 3,
     "lightproto.calibration": 3,
+    "lightproto.verification": 3,  # what a 2D detector says about a 3D detection's box (numpy only)
     "lightproto.testing": 3,
     # 4: torch backends; datasets
     "lightproto.features": 4,
@@ -69,6 +70,7 @@ LAYERS: dict[str, int] = {
 #: Module prefix -> external top-level packages it must never import (not even lazily).
 FORBIDDEN_EXTERNAL: dict[str, tuple[str, ...]] = {
     "lightproto.solvers": ("torch", "torchvision"),
+    "lightproto.verification": ("torch",),
 }
 
 

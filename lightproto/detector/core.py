@@ -604,6 +604,21 @@ def _image_box(det: Detection, K: F64, camera: Camera) -> F64:
     return np.concatenate([lo, hi])
 
 
+def detection_boxes_2d(detections: Sequence[Detection], camera: Camera) -> F64:
+    """(M, 4) float64 ``[u0, v0, u1, v1]``: each detection's projected 3D box bounds (``_image_box``).
+
+    Args:
+        detections: M detections of one image.
+        camera: the image's camera (its size clips the bounds).
+
+    Returns:
+        (M, 4) float64, caller pixels, centre convention; (0, 4) for no detections.
+    """
+    if not detections:
+        return np.zeros((0, 4))
+    return np.stack([_image_box(d, camera.K, camera) for d in detections])
+
+
 def _is_k_like(x: Any) -> bool:
     try:
         return np.asarray(x, dtype=float).shape == (3, 3)

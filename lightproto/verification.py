@@ -1,0 +1,140 @@
+"""Real-photo evidence for 3D detections, from a 2D detector trained on real photos.
+
+The 3D models learn what objects look like from renders. MediaPipe's SSD-MobileNetV2
+(:mod:`lightproto.features.ssd`) learned 23 classes from Open Images photos, four of them ours
+(Bottle, Camera, Laptop; Mug and Coffee cup for ``mug``). For each 3D detection this module
+reads what the SSD says about the detection's 2D box (the bounds of its projected 3D box),
+as three numbers in [0, 1], the inputs that :mod:`lightproto.calibration` weighs:
+
+``own``
+    the SSD's best probability for the detection's own category over the anchors whose box
+    overlaps the detection's by IoU >= ``min_iou``; 0 for a category the SSD does not know
+    (``bowl``, ``can``: :data:`SSD_CLASSES`);
+``other``
+    the same for the SSD classes of our *other* categories (a ``bowl`` box that the SSD calls
+    a Coffee cup);
+``foreign``
+    the same for the SSD classes that are none of ours (Person, Cat, Car, Table, ...): a
+    box the SSD explains as something else.
+
+This module is numpy only; the SSD itself runs in the detector (it needs torch).
+
+Example:
+    >>> boxes = np.array([[0.0, 0.0, 10.0, 10.0], [50.0, 50.0, 60.0, 60.0]])
+    >>> probs = np.zeros((2, len(OIDV4_LABELS)), np.float32)
+    >>> probs[0, OIDV4_LABELS.index("Coffee cup")] = 0.6
+    >>> probs[1, OIDV4_LABELS.index("Person")] = 0.9
+    >>> box_evidence(np.array([[1.0, 0.0, 10.0, 11.0]]), boxes, probs, ["mug"]).round(2).tolist()
+    [[0.6, 0.0, 0.0]]
+    >>> box_evidence(np.array([[1.0, 0.0, 10.0, 11.0]]), boxes, probs, ["bowl"]).round(2).tolist()
+    [[0.0, 0.6, 0.0]]
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+
+from .errors import InputError
+from .validation import check_range
+
+__all__ = ["EVIDENCE_NAMES", "OIDV4_LABELS", "SSD_CLASSES", "box_evidence", "pairwise_box_iou"]
+
+#: The SSD's classes, index 0 the background (the same tuple as ``lightproto.features.ssd``'s,
+#: kept here so that this module needs no torch).
+OIDV4_LABELS: tuple[str, ...] = (
+    "background", "Bicycle", "Boot", "Laptop", "Person", "Chair", "Cattle", "Desk", "Cat", "Computer mouse",
+    "Computer monitor", "Box", "Mug", "Coffee cup", "Stationary bicycle", "Table", "Bottle", "High heels",
+    "Vehicle", "Footwear", "Dog", "Book", "Camera", "Car",
+)  # fmt: skip
+#: The SSD classes that are each of our categories (none for bowl and can).
+SSD_CLASSES: Mapping[str, tuple[str, ...]] = {
+    "bottle": ("Bottle",),
+    "bowl": (),
+    "camera": ("Camera",),
+    "can": (),
+    "laptop": ("Laptop",),
+    "mug": ("Mug", "Coffee cup"),
+}
+#: Names of the columns of :func:`box_evidence`.
+EVIDENCE_NAMES: tuple[str, str, str] = ("own", "other", "foreign")
+
+
+def pairwise_box_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """IoU of every box in ``a`` with every box in ``b``.
+
+    Args:
+        a: (M, 4) ``(x0, y0, x1, y1)``.
+        b: (N, 4) likewise.
+
+    Returns:
+        (M, N) float64 in [0, 1]; 0 where a box has no area.
+
+    Example:
+        >>> pairwise_box_iou(np.array([[0.0, 0, 2, 2]]), np.array([[1.0, 0, 3, 2], [5.0, 5, 6, 6]])).round(3).tolist()
+        [[0.333, 0.0]]
+    """
+    a = np.asarray(a, dtype=np.float64).reshape(-1, 4)
+    b = np.asarray(b, dtype=np.float64).reshape(-1, 4)
+    w = np.clip(np.minimum(a[:, None, 2], b[None, :, 2]) - np.maximum(a[:, None, 0], b[None, :, 0]), 0, None)
+    h = np.clip(np.minimum(a[:, None, 3], b[None, :, 3]) - np.maximum(a[:, None, 1], b[None, :, 1]), 0, None)
+    inter = w * h
+    area_a = np.clip(a[:, 2] - a[:, 0], 0, None) * np.clip(a[:, 3] - a[:, 1], 0, None)
+    area_b = np.clip(b[:, 2] - b[:, 0], 0, None) * np.clip(b[:, 3] - b[:, 1], 0, None)
+    union = area_a[:, None] + area_b[None, :] - inter
+    return np.divide(inter, union, out=np.zeros_like(inter), where=union > 0)
+
+
+def _columns(names: Sequence[str]) -> np.ndarray:
+    return np.array([OIDV4_LABELS.index(n) for n in names], dtype=np.int64)
+
+
+def box_evidence(
+    detection_boxes: np.ndarray,
+    ssd_boxes: np.ndarray,
+    ssd_probabilities: np.ndarray,
+    categories: Sequence[str],
+    min_iou: float = 0.5,
+) -> np.ndarray:
+    """What the SSD says about each detection's 2D box (module docstring).
+
+    Args:
+        detection_boxes: (M, 4) ``(x0, y0, x1, y1)`` pixels: the bounds of each detection's
+            projected 3D box.
+        ssd_boxes: (A, 4) the SSD's decoded anchor boxes, same pixels.
+        ssd_probabilities: (A, 24) the SSD's class probabilities (:data:`OIDV4_LABELS`).
+        categories: M category names; a name not in :data:`SSD_CLASSES` gets ``own`` 0 and
+            counts every category's SSD classes as ``other``.
+        min_iou: least IoU of an anchor box with a detection's box for its say to count.
+
+    Returns:
+        (M, 3) float64 in [0, 1]: ``own``, ``other``, ``foreign`` (:data:`EVIDENCE_NAMES`).
+
+    Raises:
+        InputError: on shapes that do not fit.
+    """
+    det = np.asarray(detection_boxes, dtype=np.float64).reshape(-1, 4)
+    boxes = np.asarray(ssd_boxes, dtype=np.float64)
+    probs = np.asarray(ssd_probabilities, dtype=np.float64)
+    if boxes.ndim != 2 or boxes.shape[1] != 4 or probs.shape != (len(boxes), len(OIDV4_LABELS)):
+        raise InputError(f"ssd_boxes must be (A, 4) and ssd_probabilities (A, {len(OIDV4_LABELS)}), "
+                         f"got {boxes.shape} and {probs.shape}")
+    if len(categories) != len(det):
+        raise InputError(f"categories must have one entry per detection box ({len(det)}), got {len(categories)}")
+    check_range("min_iou", min_iou, 0.0, 1.0, low_open=True)
+    out = np.zeros((len(det), 3))
+    if len(det) == 0 or len(boxes) == 0:
+        return out
+    near = pairwise_box_iou(det, boxes) >= min_iou  # (M, A)
+    ours = sorted({n for names in SSD_CLASSES.values() for n in names})
+    foreign = _columns([n for n in OIDV4_LABELS[1:] if n not in ours])
+    for i, c in enumerate(categories):
+        if not near[i].any():
+            continue
+        p = probs[near[i]]
+        own_names = SSD_CLASSES.get(c, ())
+        own = _columns(own_names)
+        other = _columns([n for n in ours if n not in own_names])
+        out[i] = (p[:, own].max() if len(own) else 0.0, p[:, other].max(), p[:, foreign].max())
+    return out
