@@ -331,7 +331,8 @@ def calibrate_similarity(
     if n < 1:
         raise InputError(f"dataset must hold at least one image to calibrate on, got {len(dataset)} (limit {limit})")
     # Average precision ranks every candidate: a calibrated file's min_score must not filter them here.
-    solos = {t: detector.with_options(similarity_threshold=t, instance_similarity_threshold=t, min_score=0.0) for t in ts}
+    solos = {t: detector.with_options(similarity_threshold=t, instance_similarity_threshold=t, min_score=0.0)
+             for t in ts}
     for k in tqdm(range(n), disable=not progress, desc="calibrate", unit="img"):
         sample = dataset[k]
         fm = detector.features(sample.image)
@@ -475,11 +476,10 @@ def collect_score_evidence(
     """
     from tqdm import tqdm
 
-    from .detector.core import detection_boxes_2d
-    from .verification import box_evidence
-
     from .calibration import label_detections
     from .data.results import record_from_sample
+    from .detector.core import detection_boxes_2d
+    from .verification import box_evidence
 
     raw = detector.with_options(calibrated_scores=False, min_score=0.0)
     scores, inliers, cats, right, ids, evidence = [], [], [], [], [], []
@@ -505,4 +505,4 @@ def collect_score_evidence(
             k += 1
     return ScoreEvidence(np.asarray(scores, float), np.asarray(inliers, np.int64), tuple(cats),
                          np.asarray(right, bool), np.asarray(ids, np.int64), np.asarray(free, bool),
-                         np.concatenate(evidence).reshape(-1, 3) if verifier is not None else None)
+                         None if verifier is None else np.concatenate([np.zeros((0, 3)), *evidence]))

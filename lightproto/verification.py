@@ -129,12 +129,12 @@ def box_evidence(
     near = pairwise_box_iou(det, boxes) >= min_iou  # (M, A)
     ours = sorted({n for names in SSD_CLASSES.values() for n in names})
     foreign = _columns([n for n in OIDV4_LABELS[1:] if n not in ours])
+    own_other = {c: (_columns(SSD_CLASSES.get(c, ())), _columns([n for n in ours if n not in SSD_CLASSES.get(c, ())]))
+                 for c in set(categories)}
     for i, c in enumerate(categories):
         if not near[i].any():
             continue
         p = probs[near[i]]
-        own_names = SSD_CLASSES.get(c, ())
-        own = _columns(own_names)
-        other = _columns([n for n in ours if n not in own_names])
+        own, other = own_other[c]
         out[i] = (p[:, own].max() if len(own) else 0.0, p[:, other].max(), p[:, foreign].max())
     return out

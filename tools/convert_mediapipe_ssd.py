@@ -217,7 +217,7 @@ def head_state_dict(convs: dict[str, FoldedConv]) -> dict[str, torch.Tensor]:
     return out
 
 
-def read_trunk(
+def read_convs(
     model: bytes,
 ) -> tuple[dict[str, FoldedConv], dict[str, int], dict[str, FoldedConv], dict[str, str]]:
     """The folded convs of the SSD model: the trunk's 52 and the head's 20.
@@ -488,7 +488,7 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(message)s")
 
     model, labels = extract_tflite(args.source)
-    layers, outputs, head, head_inputs = read_trunk(model)
+    layers, outputs, head, head_inputs = read_convs(model)
     first_input = head_inputs["box.0"]
     if "expanded_conv_13/expand" not in first_input:
         raise SystemExit(f"BoxPredictor_0 reads {first_input}, expected expanded_conv_13's expansion")

@@ -456,7 +456,7 @@ class Detector:
             dets += self._category_detections(m, hyps, category_poses, camera, cell_size, image)
         dets.sort(key=lambda x: -x.score)
         if o.cross_category_iou is not None and len(dets) > 1:
-            boxes = np.stack([_image_box(x, K, camera) for x in dets])
+            boxes = detection_boxes_2d(dets, camera)
             kept = suppress_overlapping_boxes_2d(boxes, [x.category_id for x in dets], o.cross_category_iou)
             dets = [dets[i] for i in kept]
         if o.min_score > 0.0:
