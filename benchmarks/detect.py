@@ -1,6 +1,6 @@
 """Speed of the whole detector per 640x480 image, by stage, against the number of instances.
 
-    python benchmarks/detect.py [--model default] [--images 6] [--threads 2] [--solver usac]
+    python benchmarks/detect.py [--model default] [--images 6] [--threads 2] [--solver usac] [--set KEY=VALUE ...]
 
 For each instance count 1..8 it renders SynthNOCS test scenes with exactly that many
 objects (seeded, so every run times the same images), runs the detector once to warm up,
@@ -13,6 +13,7 @@ each detection found adds, the measure of how flat the time is in the number of 
 from __future__ import annotations
 
 import argparse
+import json
 import platform
 import time
 
@@ -22,7 +23,7 @@ import torch
 from lightproto.data.synth import SynthConfig, render_scene
 from lightproto.detector import Detector
 
-STAGES = ("features", "matching", "pose6d", "refine9d")
+STAGES = ("features", "matching", "pose6d", "refine9d", "boxes2d")
 
 
 def main() -> None:
@@ -35,14 +36,19 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=2024)
     parser.add_argument("--min-score", type=float, default=None,
                         help="override the model's min_score (0 keeps every hypothesis, as the per-detection fit wants)")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help="a detector option, VALUE as JSON (e.g. --set box_detector='\"oidv4\"')")
     args = parser.parse_args()
 
     torch.set_num_threads(args.threads)
     overrides = {} if args.min_score is None else {"min_score": args.min_score}
+    for pair in args.set:
+        key, _, value = pair.partition("=")
+        overrides[key] = json.loads(value)
     det = Detector.load(args.model, solver=args.solver, threads=args.threads, **overrides)
     print(f"lightproto detect benchmark: model {args.model}, backend {det.backend.name} "
           f"{det.backend.input_size[1]}x{det.backend.input_size[0]} stride {det.backend.stride}, solver {args.solver}, "
-          f"{args.threads} torch threads, {platform.processor() or platform.machine()}")
+          f"{args.threads} torch threads, {platform.processor() or platform.machine()}, options {overrides or 'default'}")
     scenes = {}
     for k in range(1, args.max_instances + 1):
         cfg = SynthConfig(objects=(k, k), distractors=(0, 0))

@@ -252,8 +252,8 @@ def predict_records(
             hc, wc = h // s_int, w // s_int
             matches = oracle_matches(sample, detector.bank, s_int, (hc, wc))
             cell = float(s_int)
-        if roi is None:
-            dets = detector.solve(matches, cam, cell, image)
+        if roi is None:  # the feature maps let a box_detector seed detections (DetectorOptions.box_detector)
+            dets = detector.solve(matches, cam, cell, image, feature_maps=fm if source == "model" else None)
         else:
             pixels = _cell_pixels_of(matches, hc, wc, cell, image.shape[:2], source == "oracle", detector)
             assert solo is not None  # set above whenever roi is not None

@@ -26,7 +26,7 @@ from .errors import InputError
 from .types import F64, Correspondences
 from .validation import check_range
 
-__all__ = ["MatchOptions", "CategoryMatches", "match_features", "nearest_vertices"]
+__all__ = ["MatchOptions", "CategoryMatches", "match_features", "match_category", "nearest_vertices"]
 
 
 @dataclass(frozen=True)
@@ -231,25 +231,115 @@ def match_features(
     if fg_instance is not None:
         inst_ok &= fg_instance.reshape(-1)[idx] > opts.fg_threshold
     wanted = set(range(C)) if categories is None else set(categories)
-    flat_pix = pix.reshape(-1, 2)
     out: list[CategoryMatches] = []
     for c in sorted(int(x) for x in torch.unique(cat).tolist()):
         if c not in wanted:
             continue
         sel = torch.nonzero(cat == c).reshape(-1)
-        s_i, _, v_i = nearest_vertices(feats_i[sel], vertex_features[c : c + 1], valid[c : c + 1], opts.chunk_cells)
-        cells_flat = idx[sel].numpy()
         out.append(
-            CategoryMatches(
-                category_id=c,
-                points2d=flat_pix[cells_flat],
-                cells=np.stack([cells_flat // w, cells_flat % w], axis=1).astype(np.int64),
-                points3d=vertices[c, vert[sel]].double().numpy(),
-                vertex_ids=vert[sel].numpy().astype(np.int64),
-                scores=score[sel].double().numpy(),
-                points3d_instance=vertices[c, v_i].double().numpy(),
-                scores_instance=s_i.double().numpy(),
-                instance_valid=(inst_ok[sel] & (s_i > opts.instance_similarity_threshold)).numpy(),
+            _category_matches(
+                c, idx[sel], vert[sel], score[sel], feats_i[sel], inst_ok[sel], vertex_features, valid, vertices,
+                pix, w, opts,
             )
         )
     return out
+
+
+def _category_matches(
+    c: int,
+    cells: torch.Tensor,
+    vert: torch.Tensor,
+    score: torch.Tensor,
+    feats_i: torch.Tensor,
+    inst_ok: torch.Tensor,
+    vertex_features: torch.Tensor,
+    valid: torch.Tensor,
+    vertices: torch.Tensor,
+    pix: F64,
+    w: int,
+    opts: MatchOptions,
+) -> CategoryMatches:
+    """The :class:`CategoryMatches` of category ``c`` at flat ``cells``, the instance branch matched within ``c``."""
+    s_i, _, v_i = nearest_vertices(feats_i, vertex_features[c : c + 1], valid[c : c + 1], opts.chunk_cells)
+    cells_flat = cells.numpy()
+    return CategoryMatches(
+        category_id=c,
+        points2d=pix.reshape(-1, 2)[cells_flat],
+        cells=np.stack([cells_flat // w, cells_flat % w], axis=1).astype(np.int64),
+        points3d=vertices[c, vert].double().numpy(),
+        vertex_ids=vert.numpy().astype(np.int64),
+        scores=score.double().numpy(),
+        points3d_instance=vertices[c, v_i].double().numpy(),
+        scores_instance=s_i.double().numpy(),
+        instance_valid=(inst_ok & (s_i > opts.instance_similarity_threshold)).numpy(),
+    )
+
+
+def match_category(
+    mean: torch.Tensor,
+    instance: torch.Tensor,
+    fg_mean: torch.Tensor | None,
+    fg_instance: torch.Tensor | None,
+    vertex_features: torch.Tensor,
+    valid: torch.Tensor,
+    vertices: torch.Tensor,
+    pixels: F64,
+    category: int,
+    region: NDArray[np.bool_],
+    options: MatchOptions | None = None,
+) -> CategoryMatches | None:
+    """Match the cells of a region to one category's vertices only (a 2D box whose category is known).
+
+    Where another detector already says what the object is (a 2D box with a label), the
+    cells inside it are matched within that category, both branches, instead of over all
+    categories as :func:`match_features` does: a cell whose best vertex overall belongs to
+    another category still gets its nearest vertex of this one. The foreground (t1) and
+    similarity (t2) tests are those of :func:`match_features`.
+
+    Args:
+        mean, instance, fg_mean, fg_instance, vertex_features, valid, vertices, pixels:
+            as for :func:`match_features`.
+        category: 0-based category of the region.
+        region: (h, w) bool, the cells to match.
+        options: thresholds; defaults to :class:`MatchOptions`.
+
+    Returns:
+        The region's matches, or None when no cell passes the tests.
+
+    Raises:
+        InputError: on badly shaped input or a category out of range.
+    """
+    opts = options or MatchOptions()
+    mean = _as_chw(mean, "mean")
+    instance = _as_chw(instance, "instance")
+    D, h, w = mean.shape
+    if tuple(instance.shape) != (D, h, w):
+        raise InputError(f"instance must have shape {(D, h, w)}, got {tuple(instance.shape)}")
+    if vertex_features.ndim != 3 or vertex_features.shape[2] != D:
+        raise InputError(f"vertex_features must be (C, V, {D}), got {tuple(vertex_features.shape)}")
+    C = vertex_features.shape[0]
+    check_range("category", category, 0, C - 1, integer=True)
+    inside = np.asarray(region)
+    if inside.shape != (h, w) or inside.dtype != np.bool_:
+        raise InputError(f"region must be a ({h}, {w}) bool array, got {inside.dtype} of shape {inside.shape}")
+    pix = np.asarray(pixels, dtype=np.float64)
+    if pix.shape != (h, w, 2):
+        raise InputError(f"pixels must be {(h, w, 2)}, got {pix.shape}")
+    cand = torch.from_numpy(inside.reshape(-1).copy())
+    if fg_mean is not None:
+        cand &= fg_mean.reshape(-1) > opts.fg_threshold
+    idx = torch.nonzero(cand).reshape(-1)
+    if idx.numel() == 0:
+        return None
+    c = int(category)
+    feats_m = mean.reshape(D, -1)[:, idx].T.contiguous()
+    score, _, vert = nearest_vertices(feats_m, vertex_features[c : c + 1], valid[c : c + 1], opts.chunk_cells)
+    keep = score > opts.similarity_threshold
+    idx, score, vert = idx[keep], score[keep], vert[keep]
+    if idx.numel() == 0:
+        return None
+    inst_ok = torch.ones(idx.numel(), dtype=torch.bool)
+    if fg_instance is not None:
+        inst_ok &= fg_instance.reshape(-1)[idx] > opts.fg_threshold
+    feats_i = instance.reshape(D, -1)[:, idx].T.contiguous()
+    return _category_matches(c, idx, vert, score, feats_i, inst_ok, vertex_features, valid, vertices, pix, w, opts)

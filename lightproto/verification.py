@@ -33,13 +33,24 @@ Example:
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 
 import numpy as np
 
 from .errors import InputError
 from .validation import check_range
 
-__all__ = ["EVIDENCE_NAMES", "OIDV4_LABELS", "SSD_CLASSES", "box_evidence", "pairwise_box_iou"]
+__all__ = [
+    "EVIDENCE_NAMES",
+    "OIDV4_LABELS",
+    "SSD_CLASSES",
+    "SSD_MIN_SCORE",
+    "SSD_NMS_IOU",
+    "Boxes2DDetections",
+    "box_evidence",
+    "pairwise_box_iou",
+    "ssd_detections",
+]
 
 #: The SSD's classes, index 0 the background (the same tuple as ``lightproto.features.ssd``'s,
 #: kept here so that this module needs no torch).
@@ -57,6 +68,12 @@ SSD_CLASSES: Mapping[str, tuple[str, ...]] = {
     "laptop": ("Laptop",),
     "mug": ("Mug", "Coffee cup"),
 }
+#: MediaPipe Objectron's default ``min_detection_confidence``: the SSD score from which its
+#: 2D detections count (the peer's own operating point, not fitted to anything here).
+SSD_MIN_SCORE = 0.5
+#: The IoU of MediaPipe's non-maximum suppression of the SSD's boxes
+#: (``NonMaxSuppressionCalculator.min_suppression_threshold`` in its Objectron graphs).
+SSD_NMS_IOU = 0.4
 #: Names of the columns of :func:`box_evidence`.
 EVIDENCE_NAMES: tuple[str, str, str] = ("own", "other", "foreign")
 
@@ -138,3 +155,84 @@ def box_evidence(
         own, other = own_other[c]
         out[i] = (p[:, own].max() if len(own) else 0.0, p[:, other].max(), p[:, foreign].max())
     return out
+
+
+@dataclass(frozen=True, eq=False)
+class Boxes2DDetections:
+    """2D detections of our categories: boxes, category names and scores, best first.
+
+    Attributes:
+        boxes: (M, 4) float64 ``(u0, v0, u1, v1)`` pixels.
+        categories: M category names (ours: ``"mug"``, ...).
+        scores: (M,) float64 in [0, 1].
+    """
+
+    boxes: np.ndarray
+    categories: tuple[str, ...]
+    scores: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.categories)
+
+
+def ssd_detections(
+    boxes: np.ndarray,
+    probabilities: np.ndarray,
+    categories: Sequence[str] | None = None,
+    min_score: float = SSD_MIN_SCORE,
+    nms_iou: float = SSD_NMS_IOU,
+) -> Boxes2DDetections:
+    """The SSD's detections of our categories, decoded as MediaPipe decodes them.
+
+    Each anchor takes its best class other than the background, with that class's
+    probability as its score (MediaPipe's ``TensorsToDetectionsCalculator``); anchors whose
+    class is one of ``categories``' SSD classes (:data:`SSD_CLASSES`) and whose score is at
+    least ``min_score`` are kept, and greedy non-maximum suppression over all of them
+    (whatever the class) removes a box that overlaps a better one by IoU above ``nms_iou``.
+    An anchor whose best class is foreign (a Person holding a cup) is not a cup detection.
+
+    Args:
+        boxes: (A, 4) anchor boxes ``(u0, v0, u1, v1)`` (``Boxes2D.boxes``).
+        probabilities: (A, 24) class probabilities, columns as :data:`OIDV4_LABELS`.
+        categories: our categories to report (None: all that the SSD knows).
+        min_score: least score, in [0, 1].
+        nms_iou: suppression IoU, in [0, 1].
+
+    Returns:
+        :class:`Boxes2DDetections`, best score first.
+
+    Raises:
+        InputError: on badly shaped input, an unknown category or an out-of-range threshold.
+
+    Example:
+        >>> probs = np.zeros((3, len(OIDV4_LABELS)), np.float32)
+        >>> probs[:, OIDV4_LABELS.index("Coffee cup")] = [0.7, 0.6, 0.2]
+        >>> boxes = np.array([[0.0, 0, 10, 10], [1.0, 0, 10, 10], [50.0, 50, 60, 60]])
+        >>> out = ssd_detections(boxes, probs)
+        >>> out.categories, out.scores.round(2).tolist()
+        (('mug',), [0.7])
+    """
+    b = np.asarray(boxes, dtype=np.float64)
+    p = np.asarray(probabilities, dtype=np.float64)
+    if b.ndim != 2 or b.shape[1] != 4 or p.shape != (len(b), len(OIDV4_LABELS)):
+        raise InputError(
+            f"boxes must be (A, 4) and probabilities (A, {len(OIDV4_LABELS)}), got {b.shape} and {p.shape}"
+        )
+    names = [c for c in SSD_CLASSES if SSD_CLASSES[c]] if categories is None else list(categories)
+    unknown = [c for c in names if c not in SSD_CLASSES]
+    if unknown:
+        raise InputError(f"categories must be among {list(SSD_CLASSES)}, got unknown {unknown}")
+    check_range("min_score", min_score, 0.0, 1.0)
+    check_range("nms_iou", nms_iou, 0.0, 1.0)
+    ours = {OIDV4_LABELS.index(label): name for name in names for label in SSD_CLASSES[name]}
+    best = 1 + np.argmax(p[:, 1:], axis=1) if len(p) else np.zeros(0, np.int64)
+    score = p[np.arange(len(p)), best]
+    keep = np.flatnonzero(np.isin(best, list(ours)) & (score >= min_score))
+    keep = keep[np.argsort(-score[keep], kind="stable")]
+    iou = pairwise_box_iou(b[keep], b[keep])
+    chosen: list[int] = []
+    for i in range(len(keep)):
+        if all(iou[i, j] <= nms_iou for j in chosen):
+            chosen.append(i)
+    rows = keep[chosen]
+    return Boxes2DDetections(b[rows], tuple(ours[int(k)] for k in best[rows]), score[rows])

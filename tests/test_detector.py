@@ -414,3 +414,99 @@ def test_cell_pixels_and_cell_size_in_the_callers_image(tiny_model):
     assert not big.flags.writeable
     _, fm, cell = det.match(np.zeros((2 * H, 2 * W, 3), np.uint8))
     assert cell == det.cell_size((2 * H, 2 * W)) and det.cell_pixels((2 * H, 2 * W), fm.mean.shape[-2:]) is big
+
+
+def _oracle_feature_maps(det, sample, grid=(120, 160)):
+    """Feature maps whose cells hold exactly the features of their ground-truth vertices (foreground 1 there)."""
+    import torch
+
+    from lightproto.types import FeatureMaps
+
+    D = det.bank.feature_dim
+    mean = torch.zeros(1, D, *grid)
+    fg = torch.zeros(1, *grid)
+    vf = torch.from_numpy(np.array(det.bank.features, dtype=np.float32))
+    for m in oracle_matches(sample, det.bank, 4, grid):
+        r, c = torch.from_numpy(m.cells[:, 0]), torch.from_numpy(m.cells[:, 1])
+        mean[0, :, r, c] = vf[m.category_id, torch.from_numpy(m.vertex_ids)].T
+        fg[0, r, c] = 1.0
+    return FeatureMaps(mean, mean.clone(), fg, fg.clone(), 4)
+
+
+def test_detect_in_boxes_poses_each_box_with_the_given_category(oracle_model, cuboid_dataset):
+    """Known answer: on exact vertex features, each ground-truth box gets its object's pose and its score."""
+    root, truth = cuboid_dataset
+    det = Detector.load(oracle_model)
+    sample = next(iter(NOCSDataset(root, camera=CAM)))
+    cats, R, t, scales, _ = truth[0]
+    fm = _oracle_feature_maps(det, sample)
+    boxes = []
+    for i in range(len(cats)):
+        v, u = np.nonzero(sample.masks[i])
+        boxes.append([u.min(), v.min(), u.max(), v.max()])
+    scores = np.linspace(0.9, 0.3, len(cats))
+    found = det._box_detections(fm, sample.image, sample.camera, 4.0, np.asarray(boxes, float), list(cats), scores)
+    assert len(found) == len(cats)
+    for i, d in enumerate(found):
+        assert d is not None and d.category_id == cats[i] and d.score == pytest.approx(scores[i])
+        sym = d.category in ("bottle", "bowl", "can")
+        err = (symmetric_rotation_angle_deg if sym else rotation_angle_deg)(d.rotation, R[i])
+        assert err < 3.0, (d.category, err)
+        np.testing.assert_allclose(d.translation_normalized, t[i] / scales[i], atol=0.03 * np.linalg.norm(t[i] / scales[i]))
+    # A box on empty background finds no pose; without scores the detector's own score stays.
+    empty = det._box_detections(fm, sample.image, sample.camera, 4.0, np.array([[0.0, 0.0, 15.0, 15.0]]), [0], None)
+    assert empty == [None]
+    own = det._box_detections(fm, sample.image, sample.camera, 4.0, np.asarray(boxes[:1], float), [cats[0]], None)
+    assert own[0] is not None and 0.0 <= own[0].score <= 1.0
+
+
+def test_detect_in_boxes_answers_every_box_and_checks_its_arguments(tiny_model):
+    det = Detector.load(tiny_model)
+    image = np.zeros((96, 128, 3), np.uint8)
+    cam = Camera.from_fov(128, 96, 60.0)
+    out = det.detect_in_boxes(image, cam, [[10, 10, 60, 50], [0, 0, 127, 95]], ["mug", "bowl"], [0.7, 0.6])
+    assert len(out) == 2 and all(d is None or isinstance(d, Detection) for d in out)
+    for boxes, cats, scores, match in [
+        (np.zeros((2, 3)), ["mug", "mug"], None, "boxes must be an"),
+        ([[5, 5, 5, 9]], ["mug"], None, "u1 > u0"),
+        ([[0, 0, 9, np.nan]], ["mug"], None, "finite"),
+        ([[0, 0, 9, 9]], ["cup"], None, "unknown"),
+        ([[0, 0, 9, 9]], "mug", None, "one per box"),
+        ([[0, 0, 9, 9]], ["mug", "bowl"], None, "one per box"),
+        ([[0, 0, 9, 9]], ["mug"], [1.5], "scores"),
+        ([[0, 0, 9, 9]], ["mug"], [0.5, 0.5], "scores"),
+    ]:
+        with pytest.raises(InputError, match=match):
+            det.detect_in_boxes(image, cam, boxes, cats, scores)
+
+
+def test_box_seeded_detections_take_precedence_over_what_they_overlap():
+    from lightproto.detector.core import _with_seeded
+
+    cam = Camera(500.0, 500.0, 320.0, 240.0, width=640, height=480)
+
+    def at(category, cid, score, x):
+        return Detection(category, cid, score, np.eye(3), np.array([x, 0.0, 3.0]), np.array([0.6, 0.6, 0.52]), 0.2)
+
+    seeded = [at("mug", 5, 0.55, 0.0)]
+    bowl_on_it, bowl_apart = at("bowl", 1, 0.9, 0.02), at("bowl", 1, 0.3, 1.5)
+    out = _with_seeded(seeded, [bowl_on_it, bowl_apart], cam, 0.5)
+    assert [d.category for d in out] == ["mug", "bowl"] and out[1] is bowl_apart
+    assert [d.score for d in _with_seeded(seeded, [bowl_on_it, bowl_apart], cam, None)] == [0.9, 0.55, 0.3]
+    assert _with_seeded([], [bowl_apart], cam, 0.5) == [bowl_apart]
+
+
+def test_box_detector_option_runs_the_shipped_ssd(tiny_model):
+    with pytest.raises(InputError, match="box_detector"):
+        Detector.load(tiny_model, box_detector="yolo")
+    with pytest.raises(InputError, match="box_min_score"):
+        Detector.load(tiny_model, box_min_score=2.0)
+    det = Detector.load(tiny_model, box_detector="oidv4", min_score=0.0)
+    image = np.asarray(np.random.default_rng(0).integers(0, 255, (96, 128, 3)), np.uint8)
+    found = det.boxes_2d(image)
+    assert found.boxes.shape == (len(found), 4) and set(found.categories) <= {"bottle", "camera", "laptop", "mug"}
+    assert np.all(found.scores >= 0.5)
+    timings: dict[str, float] = {}
+    det.run(image, Camera.from_fov(128, 96, 60.0), timings=timings)
+    assert "boxes2d" in timings
+    assert len(Detector.load(tiny_model, box_detector="oidv4", categories=("bowl", "can")).boxes_2d(image)) == 0

@@ -6,7 +6,7 @@ import torch
 
 from lightproto.errors import InputError
 from lightproto.geometry import cell_centers
-from lightproto.matching import MatchOptions, match_features, nearest_vertices
+from lightproto.matching import MatchOptions, match_category, match_features, nearest_vertices
 
 
 def _unit(x: torch.Tensor, dim: int = -1) -> torch.Tensor:
@@ -120,3 +120,64 @@ def test_nearest_vertices_accepts_inputs_that_require_grad():
     default_chunks = nearest_vertices(feats.detach(), vf, valid)
     torch.testing.assert_close(s, default_chunks[0], rtol=0, atol=1e-6)
     assert not s.requires_grad
+
+
+def _brute_nearest(feats: torch.Tensor, vf: torch.Tensor, valid: torch.Tensor) -> tuple[np.ndarray, np.ndarray]:
+    """Best valid vertex of one category per row, by a loop over the vertices."""
+    sims = np.full((feats.shape[0], vf.shape[0]), -np.inf)
+    for v in range(vf.shape[0]):
+        if valid[v]:
+            sims[:, v] = (feats @ vf[v]).numpy()
+    return sims.max(axis=1), sims.argmax(axis=1)
+
+
+@pytest.mark.parametrize("category", [0, 2])  # category 0 has padded slots
+def test_match_category_matches_a_brute_force_within_the_category(category):
+    rng = np.random.default_rng(5)
+    vf, valid, verts = _bank(rng)
+    h, w, D = 7, 9, 16
+    # Cells hold another category's vertex plus noise: their best vertex overall is not of `category`.
+    other = (category + 1) % 3
+    mean = _unit(vf[other, rng.integers(0, 15, size=(h, w))] + 0.1 * torch.from_numpy(rng.normal(size=(h, w, D))).float())
+    inst = _unit(torch.from_numpy(rng.normal(size=(h, w, D))).float() + vf[category, 3])
+    mean, inst = mean.permute(2, 0, 1).contiguous(), inst.permute(2, 0, 1).contiguous()
+    fg_m = torch.from_numpy(rng.uniform(size=(h, w))).float()
+    fg_i = torch.from_numpy(rng.uniform(size=(h, w))).float()
+    region = rng.uniform(size=(h, w)) < 0.6
+    pix = cell_centers(h, w, 4)
+    opts = MatchOptions(fg_threshold=0.3, similarity_threshold=0.0, instance_similarity_threshold=0.2, chunk_cells=5)
+    m = match_category(mean, inst, fg_m, fg_i, vf, valid, verts, pix, category, region, opts)
+    assert m is not None and m.category_id == category
+    # The reference: every cell of the region on the foreground, nearest vertex of `category` by a loop.
+    r, c = np.nonzero(region & (fg_m.numpy() > 0.3))
+    s, v = _brute_nearest(mean[:, r, c].T, vf[category], valid[category])
+    keep = s > 0.0
+    r, c, s, v = r[keep], c[keep], s[keep], v[keep]
+    np.testing.assert_array_equal(m.cells, np.stack([r, c], axis=1))
+    np.testing.assert_array_equal(m.vertex_ids, v)
+    np.testing.assert_allclose(m.scores, s, atol=1e-6)
+    np.testing.assert_allclose(m.points2d, pix[r, c])
+    np.testing.assert_allclose(m.points3d, verts[category, v].double().numpy())
+    s_i, v_i = _brute_nearest(inst[:, r, c].T, vf[category], valid[category])
+    np.testing.assert_allclose(m.points3d_instance, verts[category, v_i].double().numpy())
+    np.testing.assert_array_equal(m.instance_valid, (fg_i.numpy()[r, c] > 0.3) & (s_i > 0.2))
+    # match_features puts none of these cells in `category`: the region's label is what moves them.
+    assert all(mm.category_id != category for mm in match_features(mean, inst, fg_m, fg_i, vf, valid, verts, pix, opts))
+
+
+def test_match_category_empty_region_none_and_bad_input():
+    rng = np.random.default_rng(6)
+    vf, valid, verts = _bank(rng)
+    h, w = 4, 5
+    feats = _unit(torch.from_numpy(rng.normal(size=(16, h, w))).float(), dim=0)
+    pix = cell_centers(h, w, 4)
+    empty = np.zeros((h, w), bool)
+    assert match_category(feats, feats, None, None, vf, valid, verts, pix, 1, empty) is None
+    strict = MatchOptions(similarity_threshold=0.999)
+    assert match_category(feats, feats, None, None, vf, valid, verts, pix, 1, ~empty, strict) is None
+    with pytest.raises(InputError, match="region"):
+        match_category(feats, feats, None, None, vf, valid, verts, pix, 1, np.ones((h, w + 1), bool))
+    with pytest.raises(InputError, match="region"):
+        match_category(feats, feats, None, None, vf, valid, verts, pix, 1, np.ones((h, w)))
+    with pytest.raises(InputError, match="category"):
+        match_category(feats, feats, None, None, vf, valid, verts, pix, 3, ~empty)

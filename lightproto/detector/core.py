@@ -46,7 +46,7 @@ from ..errors import InputError, ModelError, describe
 from ..geometry import box_corners, cell_centers, project_camera_points, transform_points
 from ..io.exif import ExifInfo
 from ..io.images import read_photo
-from ..matching import CategoryMatches, match_features
+from ..matching import CategoryMatches, match_category, match_features
 from ..types import F64, Camera, Detection, PoseHypothesis
 from ..validation import as_image, check_range
 from .model import load_model
@@ -252,8 +252,8 @@ class Detector:
         rgb, cam, factor = self._read_reduced(image, camera)
         if timings is not None:
             timings["read"] = time.perf_counter() - t0
-        matches, _, cell = self.match(rgb, timings)
-        return _to_full_pixels(self.solve(matches, cam, cell, rgb, timings), factor)
+        matches, fm, cell = self.match(rgb, timings)
+        return _to_full_pixels(self.solve(matches, cam, cell, rgb, timings, feature_maps=fm), factor)
 
     def detect_many(
         self, images: Iterable[Any], cameras: Any = None, prefetch: int = 1
@@ -279,14 +279,125 @@ class Detector:
         check_range("prefetch", prefetch, 0, None, integer=True)
         pairs = _pair_cameras(images, cameras)
         for outcome in pipeline(pairs, lambda pair: self._prepare(*pair), prefetch):
-            rgb, cam, factor, matches, cell = outcome.get()
-            yield _to_full_pixels(self.solve(matches, cam, cell, rgb), factor)
+            rgb, cam, factor, matches, fm, cell = outcome.get()
+            yield _to_full_pixels(self.solve(matches, cam, cell, rgb, feature_maps=fm), factor)
 
-    def _prepare(self, image: Any, camera: Any) -> tuple[np.ndarray, Camera, int, list[CategoryMatches], float]:
+    def _prepare(self, image: Any, camera: Any) -> tuple[np.ndarray, Camera, int, list[CategoryMatches], Any, float]:
         """The first stage of :meth:`detect_many`: read (reduced), features, matches."""
         rgb, cam, factor = self._read_reduced(image, camera)
-        matches, _, cell = self.match(rgb)
-        return rgb, cam, factor, matches, cell
+        matches, fm, cell = self.match(rgb)
+        return rgb, cam, factor, matches, fm, cell
+
+    def detect_in_boxes(
+        self,
+        image: Any,
+        camera: Any,
+        boxes: Any,
+        categories: Sequence[str],
+        scores: Any = None,
+    ) -> list[Detection | None]:
+        """Pose one instance of a known category inside each 2D box (the two-stage mode).
+
+        Where another detector (a YOLO, a Mask R-CNN, the shipped SSD: :attr:`DetectorOptions.box_detector`)
+        already found the objects, this gives each one its 9D pose: the feature cells inside
+        the box are matched to the vertices of the box's category only
+        (:func:`~lightproto.matching.match_category`), and the extraction, the 9D refinement
+        and the score run as for :meth:`__call__` with at most one instance.
+
+        Args:
+            image: a path or an (H, W, 3) uint8 RGB array, as for :meth:`__call__`.
+            camera: its :class:`Camera` or K (None: as for :meth:`__call__`).
+            boxes: (M, 4) float ``(u0, v0, u1, v1)`` in the image's pixels (centre convention).
+            categories: M category names, one per box, among :attr:`categories`.
+            scores: None, or (M,) box scores in [0, 1] that become the detections' scores (the
+                other detector's confidence); None keeps the detector's own score.
+
+        Returns:
+            One entry per box, in order: its :class:`Detection`, or None where no pose was
+            found (too few matched cells, no model). ``min_score`` and the cross-category
+            suppression do not apply: every box is answered.
+
+        Raises:
+            InputError: on a bad image or camera, badly shaped or empty boxes, an unknown
+                category, or scores out of range.
+        """
+        box, cats, box_scores = self._check_boxes(boxes, categories, scores)
+        rgb, cam, factor = self._read_reduced(image, camera)
+        box = (box + 0.5) / factor - 0.5  # the photo's pixels -> those of its reduced decode
+        fm = self.features(rgb)
+        cell = self.cell_size(rgb.shape[:2])
+        found = self._box_detections(fm, rgb, cam, cell, box, cats, box_scores)
+        return [None if d is None else _to_full_pixels([d], factor)[0] for d in found]
+
+    def _check_boxes(self, boxes: Any, categories: Any, scores: Any) -> tuple[F64, list[int], F64 | None]:
+        """``detect_in_boxes``'s arguments as (M, 4) boxes, category ids and (M,) scores or None."""
+        try:
+            box = np.asarray(boxes, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise InputError(f"boxes must be an (M, 4) float array, got {describe(boxes)}") from None
+        if box.ndim != 2 or box.shape[1] != 4 or not np.all(np.isfinite(box)):
+            raise InputError(f"boxes must be an (M, 4) array of finite (u0, v0, u1, v1), got shape {box.shape}")
+        if np.any(box[:, 2] <= box[:, 0]) or np.any(box[:, 3] <= box[:, 1]):
+            raise InputError("boxes must have u1 > u0 and v1 > v0")
+        if isinstance(categories, str) or not isinstance(categories, Sequence) or len(categories) != len(box):
+            raise InputError(f"categories must be a sequence of {len(box)} names, one per box, got {categories!r}")
+        unknown = sorted({str(c) for c in categories if c not in self.bank.categories})
+        if unknown:
+            raise InputError(f"categories must be among {list(self.bank.categories)}, got unknown {unknown}")
+        ids = [self.bank.index(c) for c in categories]
+        if scores is None:
+            return box, ids, None
+        s = np.asarray(scores, dtype=np.float64).reshape(-1)
+        if len(s) != len(box) or not np.all((s >= 0.0) & (s <= 1.0)):
+            raise InputError(f"scores must be {len(box)} values in [0, 1], one per box, got {describe(scores)}")
+        return box, ids, s
+
+    def _box_detections(
+        self, fm: Any, rgb: np.ndarray, camera: Camera, cell: float, boxes: F64, category_ids: Sequence[int],
+        scores: F64 | None,
+    ) -> list[Detection | None]:
+        """One detection (or None) per box of ``rgb``'s pixels, from feature maps already computed."""
+        hc, wc = fm.mean.shape[-2:]
+        pixels = self.cell_pixels(rgb.shape[:2], (int(hc), int(wc)))
+        solo = self.with_options(max_instances=1, min_score=0.0, cross_category_iou=None, categories=None,
+                                 box_detector=None)
+        out: list[Detection | None] = []
+        for k, (b, c) in enumerate(zip(boxes, category_ids, strict=True)):
+            region = (pixels[..., 0] >= b[0]) & (pixels[..., 0] <= b[2]) & (pixels[..., 1] >= b[1]) & (
+                pixels[..., 1] <= b[3]
+            )
+            m = match_category(
+                fm.mean[0], fm.instance[0], None if fm.fg_mean is None else fm.fg_mean[0],
+                None if fm.fg_instance is None else fm.fg_instance[0], self._vertex_features, self._valid,
+                self._vertices, pixels, c, region, self.options.match,
+            )  # fmt: skip
+            dets = [] if m is None else solo.solve([m], camera, cell, rgb)
+            if not dets:
+                out.append(None)
+                continue
+            out.append(dets[0] if scores is None else dataclasses.replace(dets[0], score=float(scores[k])))
+        return out
+
+    def boxes_2d(self, rgb: np.ndarray) -> Any:
+        """The 2D detections of :attr:`DetectorOptions.box_detector` on an RGB image.
+
+        Returns:
+            :class:`~lightproto.verification.Boxes2DDetections` of the model's categories
+            (those of :attr:`DetectorOptions.categories` when set) that the 2D detector knows,
+            scoring at least :attr:`DetectorOptions.box_min_score`; empty when
+            ``box_detector`` is None.
+        """
+        from ..verification import SSD_CLASSES, Boxes2DDetections, ssd_detections
+
+        o = self.options
+        wanted = [c for c in (o.categories or self.categories) if SSD_CLASSES.get(c)]
+        if o.box_detector is None or not wanted:
+            return Boxes2DDetections(np.zeros((0, 4)), (), np.zeros(0))
+        from ..features.ssd import shipped_detector
+
+        with _torch_threads(o.threads):
+            raw = shipped_detector()(rgb)
+        return ssd_detections(raw.boxes, raw.probabilities, wanted, o.box_min_score)
 
     def _read(self, image: Any, camera: Any) -> tuple[np.ndarray, Camera]:
         if isinstance(image, (str, os.PathLike)):
@@ -419,6 +530,7 @@ class Detector:
         cell_size: float,
         image: np.ndarray | None = None,
         timings: dict[str, float] | None = None,
+        feature_maps: Any = None,
     ) -> list[Detection]:
         """Turn per-category matches into detections (6D extraction, 9D refinement, scores).
 
@@ -428,7 +540,10 @@ class Detector:
             camera: the caller's camera.
             cell_size: one feature cell in caller pixels (thresholds are in cells).
             image: the RGB image, passed to a scale estimator.
-            timings: optional dict receiving ``pose6d`` and ``refine9d`` seconds.
+            timings: optional dict receiving ``pose6d`` and ``refine9d`` seconds (and
+                ``boxes2d`` with a :attr:`DetectorOptions.box_detector`).
+            feature_maps: the image's feature maps (from :meth:`match`); with ``image``
+                and a :attr:`DetectorOptions.box_detector` they pose that detector's boxes too.
         """
         from ..solvers import extract_instances, suppress_overlapping_boxes_2d
 
@@ -459,6 +574,13 @@ class Detector:
             boxes = detection_boxes_2d(dets, camera)
             kept = suppress_overlapping_boxes_2d(boxes, [x.category_id for x in dets], o.cross_category_iou)
             dets = [dets[i] for i in kept]
+        if o.box_detector is not None and feature_maps is not None and image is not None:
+            t2 = time.perf_counter()
+            found = self.boxes_2d(image)
+            ids = [self.bank.index(c) for c in found.categories]
+            seeded = self._box_detections(feature_maps, image, camera, cell_size, found.boxes, ids, found.scores)
+            dets = _with_seeded([d for d in seeded if d is not None], dets, camera, o.cross_category_iou)
+            spent["boxes2d"] = time.perf_counter() - t2
         if o.min_score > 0.0:
             dets = [x for x in dets if x.score >= o.min_score]
         if timings is not None:
@@ -510,6 +632,23 @@ class Detector:
         # Two 6D models of one instance can converge to the same 9D pose: keep the better one.
         keep = suppress_duplicate_translations(centres, [x.num_inliers for x in dets]) if dets else []
         return [dets[i] for i in keep]
+
+
+def _with_seeded(
+    seeded: list[Detection], dets: list[Detection], camera: Camera, iou: float | None
+) -> list[Detection]:
+    """Box-seeded detections and the one-stage ones that none of them overlaps, best score first.
+
+    A 2D detector trained on real photos decides the category where it found an object: a
+    one-stage detection whose projected box overlaps a seeded one's by ``iou`` or more is
+    the same object, whatever its category, and is dropped (None: all are kept).
+    """
+    if seeded and dets and iou is not None:
+        from ..verification import pairwise_box_iou
+
+        overlap = pairwise_box_iou(detection_boxes_2d(dets, camera), detection_boxes_2d(seeded, camera))
+        dets = [d for d, row in zip(dets, overlap, strict=True) if not np.any(row >= iou)]
+    return sorted([*seeded, *dets], key=lambda x: -x.score)
 
 
 def _to_full_pixels(dets: list[Detection], factor: int) -> list[Detection]:

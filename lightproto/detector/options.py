@@ -35,11 +35,20 @@ import numpy as np
 from ..errors import InputError, describe
 from ..matching import MatchOptions
 from ..validation import C_INT_MAX, check_choice, check_range
+from ..verification import SSD_MIN_SCORE
 
 if TYPE_CHECKING:
     from ..solvers import ColmapOptions, ExtractOptions, PoseSolver, RefineOptions, UsacOptions
 
-__all__ = ["DetectorOptions", "FLAT_OPTIONS", "SET_BY_DETECTOR", "MAX_THREADS", "REFINE_POINTS", "CATEGORY_LISTS"]
+__all__ = [
+    "DetectorOptions",
+    "FLAT_OPTIONS",
+    "SET_BY_DETECTOR",
+    "MAX_THREADS",
+    "REFINE_POINTS",
+    "BOX_DETECTORS",
+    "CATEGORY_LISTS",
+]
 
 #: The :class:`DetectorOptions` fields that hold category names (validated against a model's categories).
 CATEGORY_LISTS: tuple[str, ...] = ("categories", "refine_categories", "refine_fixed_aspect")
@@ -47,6 +56,11 @@ CATEGORY_LISTS: tuple[str, ...] = ("categories", "refine_categories", "refine_fi
 #: Values of :attr:`DetectorOptions.refine_points`: the branch whose correspondences the 9D
 #: refinement fits.
 REFINE_POINTS: tuple[str, ...] = ("instance", "mean")
+
+#: Values of :attr:`DetectorOptions.box_detector` (besides None): the 2D detectors whose boxes
+#: can seed detections. ``"oidv4"`` is the shipped SSD-MobileNetV2 trained on Open Images
+#: (:class:`lightproto.features.ssd.Oidv4Detector`; bottle, camera, laptop and mug).
+BOX_DETECTORS: tuple[str, ...] = ("oidv4",)
 
 #: Most torch threads :attr:`DetectorOptions.threads` accepts: the machine's CPU count
 #: (more intra-op threads than cores only adds contention).
@@ -163,6 +177,14 @@ class DetectorOptions:
             does). ``lightproto evaluate`` always uses 0: average precision ranks them all.
         calibrated_scores: report calibrated scores where the model has a calibration
             (False gives the raw ``coverage * similarity``, which ``lightproto calibrate`` fits).
+        box_detector: None, or a 2D detector of :data:`BOX_DETECTORS` whose boxes seed
+            detections besides the one-stage ones: ``"oidv4"`` runs the shipped Open Images
+            SSD (about 50 ms per image on 2 cores) and poses one instance of its category
+            in each of its boxes (:meth:`~lightproto.detector.Detector.detect_in_boxes`);
+            such a detection scores the box's score and takes precedence over the
+            one-stage detections its projected box overlaps by ``cross_category_iou``.
+        box_min_score: least score of a box of ``box_detector`` (0.5: MediaPipe
+            Objectron's default ``min_detection_confidence`` for the same SSD).
         seed: seeds every random choice of the solvers.
         threads: torch intra-op threads for the backend, at most :data:`MAX_THREADS` (None =
             leave torch's setting). The detector applies it only while its backend runs and
@@ -197,6 +219,8 @@ class DetectorOptions:
     cross_category_iou: float | None = 0.5
     min_score: float = 0.0
     calibrated_scores: bool = True
+    box_detector: str | None = None
+    box_min_score: float = SSD_MIN_SCORE
     seed: int = 0
     threads: int | None = None
 
@@ -229,6 +253,9 @@ class DetectorOptions:
         check_range("max_instances", self.max_instances, 1, C_INT_MAX, integer=True)
         check_range("seed", self.seed, 0, 2**31 - 1, integer=True)
         check_range("min_score", self.min_score, 0.0, 1.0)
+        if self.box_detector is not None:
+            check_choice("box_detector", self.box_detector, BOX_DETECTORS)
+        check_range("box_min_score", self.box_min_score, 0.0, 1.0)
         if not isinstance(self.calibrated_scores, (bool, np.bool_)):
             raise InputError(f"calibrated_scores must be True or False, got {describe(self.calibrated_scores)}")
         if self.cross_category_iou is not None:
