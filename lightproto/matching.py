@@ -12,6 +12,9 @@ Departure from the official code: the instance branch there takes its own argmax
 all categories and never checks that it agrees with the detected category (PAPER_NOTES
 D.1, a noted quirk); here it is matched within the detected category, which also makes it
 cheaper. Matching is chunked over cells so memory stays bounded at any resolution.
+
+:func:`match_category` is the two-stage variant: the cells of a region (a 2D box from another
+detector) are matched to one given category's vertices only.
 """
 
 from __future__ import annotations
@@ -164,6 +167,33 @@ def _as_chw(x: torch.Tensor, name: str) -> torch.Tensor:
     return x
 
 
+def _check_maps(
+    mean: torch.Tensor,
+    instance: torch.Tensor,
+    vertex_features: torch.Tensor,
+    valid: torch.Tensor,
+    vertices: torch.Tensor,
+    pixels: F64,
+) -> tuple[int, int, int, F64]:
+    """``(D, h, w, pixels)`` of one image's maps and the bank, checked against each other."""
+    mean = _as_chw(mean, "mean")
+    instance = _as_chw(instance, "instance")
+    D, h, w = mean.shape
+    if tuple(instance.shape) != (D, h, w):
+        raise InputError(f"instance must have shape {(D, h, w)}, got {tuple(instance.shape)}")
+    if vertex_features.ndim != 3 or vertex_features.shape[2] != D:
+        raise InputError(f"vertex_features must be (C, V, {D}), got {tuple(vertex_features.shape)}")
+    C, V, _ = vertex_features.shape
+    if tuple(valid.shape) != (C, V) or tuple(vertices.shape) != (C, V, 3):
+        raise InputError(
+            f"valid must be {(C, V)} and vertices {(C, V, 3)}, got {tuple(valid.shape)}, {tuple(vertices.shape)}"
+        )
+    pix = np.asarray(pixels, dtype=np.float64)
+    if pix.shape != (h, w, 2):
+        raise InputError(f"pixels must be {(h, w, 2)}, got {pix.shape}")
+    return int(D), int(h), int(w), pix
+
+
 def match_features(
     mean: torch.Tensor,
     instance: torch.Tensor,
@@ -197,22 +227,8 @@ def match_features(
         category order.
     """
     opts = options or MatchOptions()
-    mean = _as_chw(mean, "mean")
-    instance = _as_chw(instance, "instance")
-    D, h, w = mean.shape
-    if tuple(instance.shape) != (D, h, w):
-        raise InputError(f"instance must have shape {(D, h, w)}, got {tuple(instance.shape)}")
-    if vertex_features.ndim != 3 or vertex_features.shape[2] != D:
-        raise InputError(f"vertex_features must be (C, V, {D}), got {tuple(vertex_features.shape)}")
-    C, V, _ = vertex_features.shape
-    if tuple(valid.shape) != (C, V) or tuple(vertices.shape) != (C, V, 3):
-        raise InputError(
-            f"valid must be {(C, V)} and vertices {(C, V, 3)}, got {tuple(valid.shape)}, {tuple(vertices.shape)}"
-        )
-    pix = np.asarray(pixels, dtype=np.float64)
-    if pix.shape != (h, w, 2):
-        raise InputError(f"pixels must be {(h, w, 2)}, got {pix.shape}")
-
+    D, h, w, pix = _check_maps(mean, instance, vertex_features, valid, vertices, pixels)
+    C = vertex_features.shape[0]
     cand = torch.ones(h * w, dtype=torch.bool)
     if fg_mean is not None:
         cand &= fg_mean.reshape(-1) > opts.fg_threshold
@@ -310,21 +326,11 @@ def match_category(
         InputError: on badly shaped input or a category out of range.
     """
     opts = options or MatchOptions()
-    mean = _as_chw(mean, "mean")
-    instance = _as_chw(instance, "instance")
-    D, h, w = mean.shape
-    if tuple(instance.shape) != (D, h, w):
-        raise InputError(f"instance must have shape {(D, h, w)}, got {tuple(instance.shape)}")
-    if vertex_features.ndim != 3 or vertex_features.shape[2] != D:
-        raise InputError(f"vertex_features must be (C, V, {D}), got {tuple(vertex_features.shape)}")
-    C = vertex_features.shape[0]
-    check_range("category", category, 0, C - 1, integer=True)
+    D, h, w, pix = _check_maps(mean, instance, vertex_features, valid, vertices, pixels)
+    check_range("category", category, 0, vertex_features.shape[0] - 1, integer=True)
     inside = np.asarray(region)
     if inside.shape != (h, w) or inside.dtype != np.bool_:
         raise InputError(f"region must be a ({h}, {w}) bool array, got {inside.dtype} of shape {inside.shape}")
-    pix = np.asarray(pixels, dtype=np.float64)
-    if pix.shape != (h, w, 2):
-        raise InputError(f"pixels must be {(h, w, 2)}, got {pix.shape}")
     cand = torch.from_numpy(inside.reshape(-1).copy())
     if fg_mean is not None:
         cand &= fg_mean.reshape(-1) > opts.fg_threshold

@@ -10,6 +10,10 @@ Coordinates: the image is resized to the backend's input size and the camera wit
 feature cell centres are mapped back to the caller's pixels, and the solvers run with the
 caller's K, so every output is in the caller's image and camera.
 
+Two-stage mode: :meth:`Detector.detect_in_boxes` poses one instance of a given category in
+each 2D box of another detector, and :attr:`DetectorOptions.box_detector` adds the shipped
+Open Images SSD's boxes to every image's one-stage detections.
+
 Score of a detection: see :mod:`lightproto.detector.scoring`. Options:
 :mod:`lightproto.detector.options`; model files: :mod:`lightproto.detector.model`;
 suppression across categories: :mod:`lightproto.solvers.suppress`.
@@ -49,6 +53,7 @@ from ..io.images import read_photo
 from ..matching import CategoryMatches, match_category, match_features
 from ..types import F64, Camera, Detection, PoseHypothesis
 from ..validation import as_image, check_range
+from ..verification import Boxes2DDetections
 from .model import load_model
 from .options import CATEGORY_LISTS, DetectorOptions
 from .scoring import detection_score
@@ -378,7 +383,7 @@ class Detector:
             out.append(dets[0] if scores is None else dataclasses.replace(dets[0], score=float(scores[k])))
         return out
 
-    def boxes_2d(self, rgb: np.ndarray) -> Any:
+    def boxes_2d(self, rgb: np.ndarray) -> Boxes2DDetections:
         """The 2D detections of :attr:`DetectorOptions.box_detector` on an RGB image.
 
         Returns:
@@ -387,7 +392,7 @@ class Detector:
             scoring at least :attr:`DetectorOptions.box_min_score`; empty when
             ``box_detector`` is None.
         """
-        from ..verification import SSD_CLASSES, Boxes2DDetections, ssd_detections
+        from ..verification import SSD_CLASSES, ssd_detections
 
         o = self.options
         wanted = [c for c in (o.categories or self.categories) if SSD_CLASSES.get(c)]
