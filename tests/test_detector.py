@@ -510,3 +510,14 @@ def test_box_detector_option_runs_the_shipped_ssd(tiny_model):
     det.run(image, Camera.from_fov(128, 96, 60.0), timings=timings)
     assert "boxes2d" in timings
     assert len(Detector.load(tiny_model, box_detector="oidv4", categories=("bowl", "can")).boxes_2d(image)) == 0
+    photo = np.asarray(_example_image(), np.uint8)
+    cam = EXAMPLE_CAMERA
+    one = [det(photo, cam), det(photo, cam)]
+    many = list(det.detect_many([photo, photo], cam))
+    assert [[d.to_dict() for d in x] for x in many] == [[d.to_dict() for d in x] for x in one]
+
+
+def _example_image() -> np.ndarray:
+    from lightproto.imageio import read_image
+
+    return read_image(EXAMPLE_IMAGE)

@@ -100,3 +100,28 @@ def test_detector_on_a_phone_photo_path_matches_the_full_decode(tmp_path):
     hi = a.inlier_pixels.max(axis=0)
     assert hi[0] < 4032 and hi[1] < 3024 and hi[0] > 504
     np.testing.assert_allclose(a.inlier_pixels.mean(axis=0), b.inlier_pixels.mean(axis=0), atol=0.05 * 4032)
+
+
+def test_detect_in_boxes_on_a_phone_photo_path_maps_boxes_to_the_reduced_decode(tmp_path):
+    # detect_in_boxes on a 12 MP path decodes it at 1/8 and moves the boxes with it: the answer
+    # is that of the same call on the reduced decode itself, in the full photo's pixels.
+    from lightproto.detector import default_detector
+    from lightproto.detector.core import detection_boxes_2d
+
+    path, _ = _photo(tmp_path, size=(4032, 3024))
+    det = default_detector().with_options(min_score=0.0)
+    cam = camera_from_exif(path)
+    H, W = det.backend.input_size
+    small, factor = read_image_reduced(path, (W, H))
+    assert factor == 8
+    small_cam = cam.resized(small.shape[1], small.shape[0])
+    seen = det(small, small_cam)
+    assert seen, "the example holds objects the default model finds"
+    box_small = detection_boxes_2d(seen[:1], small_cam)
+    box_full = (box_small + 0.5) * factor - 0.5
+    (a,) = det.detect_in_boxes(path, cam, box_full, [seen[0].category], [0.7])
+    (b,) = det.detect_in_boxes(small, small_cam, box_small, [seen[0].category], [0.7])
+    assert a is not None and b is not None and a.score == b.score == 0.7
+    np.testing.assert_allclose(a.rotation, b.rotation, atol=1e-9)
+    np.testing.assert_allclose(a.translation, b.translation, atol=1e-9)
+    np.testing.assert_allclose(a.inlier_pixels, (b.inlier_pixels + 0.5) * factor - 0.5)
