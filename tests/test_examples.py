@@ -78,3 +78,17 @@ def test_default_detect_on_shipped_example_image():
             assert found, f"no {category} in {[d.category for d in dets]}"
             best = min(float(np.linalg.norm(centre_px(d.translation) - g)) for d in found for g in truth)
             assert best < 20.0, (category, best)  # px, in a 640x480 image
+
+
+def test_pose_my_boxes_example(tmp_path):
+    # The shipped image's five ground-truth boxes each get an answer; the mug's pose is right.
+    stdout = _run([EXAMPLES / "pose_my_boxes.py"], tmp_path)
+    lines = [line for line in stdout.splitlines() if " box [" in line]
+    assert len(lines) == 5
+    mug = next(line for line in lines if line.startswith("mug"))
+    assert float(mug.split("rotation ")[-1].split(" deg")[0]) < 10.0
+    boxes = tmp_path / "boxes.json"
+    boxes.write_text(json.dumps([{"box": [84, 144, 176, 251], "category": "mug", "score": 0.9}]))
+    image = EXAMPLES / "data" / "synthnocs" / "demo" / "00000" / "0003_color.png"
+    mine = _run([EXAMPLES / "pose_my_boxes.py", "--image", image, "--boxes", boxes, "--fov", "57"], tmp_path)
+    assert mine.startswith("mug     box [84, 144, 176, 251]: score 0.90")
