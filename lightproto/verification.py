@@ -17,6 +17,9 @@ as three numbers in [0, 1], the inputs that :mod:`lightproto.calibration` weighs
     the same for the SSD classes that are none of ours (Person, Cat, Car, Table, ...): a
     box the SSD explains as something else.
 
+:func:`ssd_detections` decodes the SSD's own detections of our categories, as MediaPipe does,
+for the detector's two-stage mode (:attr:`lightproto.DetectorOptions.box_detector`).
+
 This module is numpy only; the SSD itself runs in the detector (it needs torch).
 
 Example:
@@ -68,8 +71,9 @@ SSD_CLASSES: Mapping[str, tuple[str, ...]] = {
     "laptop": ("Laptop",),
     "mug": ("Mug", "Coffee cup"),
 }
-#: MediaPipe Objectron's default ``min_detection_confidence``: the SSD score from which its
-#: 2D detections count (the peer's own operating point, not fitted to anything here).
+#: MediaPipe Objectron's default ``min_detection_confidence``, which its Python API passes to
+#: this SSD's ``TensorsToDetectionsCalculator.min_score_thresh``: the score from which its 2D
+#: detections count (the peer's own operating point, not fitted to anything here).
 SSD_MIN_SCORE = 0.5
 #: The IoU of MediaPipe's non-maximum suppression of the SSD's boxes
 #: (``NonMaxSuppressionCalculator.min_suppression_threshold`` in its Objectron graphs).
