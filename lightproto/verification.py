@@ -18,7 +18,7 @@ as three numbers in [0, 1], the inputs that :mod:`lightproto.calibration` weighs
     box the SSD explains as something else.
 
 :func:`ssd_detections` decodes the SSD's own detections of our categories, as MediaPipe does,
-for the detector's two-stage mode (:attr:`lightproto.DetectorOptions.box_detector`).
+for the detector's two-stage mode (:attr:`lightproto.detector.DetectorOptions.box_detector`).
 
 This module is numpy only; the SSD itself runs in the detector (it needs torch).
 
