@@ -221,11 +221,13 @@ def _cpu_train(config: TrainConfig, out: Path) -> tuple[Path, float]:
     return path, time.process_time() - t0
 
 
-def step_cost(config: TrainConfig, steps: int = 5) -> float:
+def step_cost(config: TrainConfig, steps: int = 20) -> float:
     """Median CPU seconds of a training step of ``config`` (annotation, augmentation, forward, backward, AdamW).
 
     Measured on the run's own first batches, after one warm-up step; the median is robust to
-    the odd slow step of a shared machine.
+    the odd slow step of a shared machine. Five steps were too few: in session 12 they put the
+    vertex loss at 1.29 CPU s per step where its run then took 1.61, so it trained 28 % longer
+    than its budget; twenty steps read 1.68 and 1.17 for a run's 1.61 and 1.17.
     """
     from lightproto.data.augment import PhotometricAugment
     from lightproto.features import build_backend
