@@ -395,10 +395,13 @@ def test_suppress_overlapping_boxes_2d_threshold_and_validation():
 def test_model_file_keeps_a_none_that_differs_from_the_default(tmp_path):
     backend = build_backend("conv", {"preset": "tiny", "input_size": [64, 96]})
     bank = PrototypeBank.default(feature_dim=backend.feature_dim, n_vertices=100)
-    config = TrainConfig(data=("unused",), inference={"cross_category_iou": None, "max_instances": 3})
+    config = TrainConfig(data=("unused",), inference={"cross_category_iou": None, "max_instances": 3,
+                                                      "box_detector": "oidv4", "box_min_score": 0.6})
     save_model_file(tmp_path / "m.pt", build_model_file(backend, bank, config, {}))
     det = Detector.load(tmp_path / "m.pt")
     assert det.options.cross_category_iou is None and det.options.max_instances == 3
+    assert det.options.box_detector == "oidv4" and det.options.box_min_score == 0.6
+    assert Detector.load(tmp_path / "m.pt", box_detector=None).options.box_detector is None
     assert det.options.categories is None and det.options.threads is None
 
 
