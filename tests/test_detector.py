@@ -469,6 +469,8 @@ def test_detect_in_boxes_answers_every_box_and_checks_its_arguments(tiny_model):
     cam = Camera.from_fov(128, 96, 60.0)
     out = det.detect_in_boxes(image, cam, [[10, 10, 60, 50], [0, 0, 127, 95]], ["mug", "bowl"], [0.7, 0.6])
     assert len(out) == 2 and all(d is None or isinstance(d, Detection) for d in out)
+    again = det.detect_in_boxes(image, cam, np.array([[10, 10, 60, 50], [0, 0, 127, 95]]), np.array(["mug", "bowl"]))
+    assert [d is None for d in again] == [d is None for d in out]  # numpy arrays, as a 2D detector gives them
     for boxes, cats, scores, match in [
         (np.zeros((2, 3)), ["mug", "mug"], None, "boxes must be an"),
         ([[5, 5, 5, 9]], ["mug"], None, "u1 > u0"),

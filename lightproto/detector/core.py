@@ -344,6 +344,8 @@ class Detector:
             raise InputError(f"boxes must be an (M, 4) array of finite (u0, v0, u1, v1), got shape {box.shape}")
         if np.any(box[:, 2] <= box[:, 0]) or np.any(box[:, 3] <= box[:, 1]):
             raise InputError("boxes must have u1 > u0 and v1 > v0")
+        if isinstance(categories, np.ndarray) and categories.ndim == 1:
+            categories = categories.tolist()  # a detector's label array
         if isinstance(categories, str) or not isinstance(categories, Sequence) or len(categories) != len(box):
             raise InputError(f"categories must be a sequence of {len(box)} names, one per box, got {categories!r}")
         unknown = sorted({str(c) for c in categories if c not in self.bank.categories})
