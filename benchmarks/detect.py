@@ -13,13 +13,13 @@ each detection found adds, the measure of how flat the time is in the number of 
 from __future__ import annotations
 
 import argparse
-import json
 import platform
 import time
 
 import numpy as np
 import torch
 
+from lightproto.commands import add_option_argument, detector_overrides
 from lightproto.data.synth import SynthConfig, render_scene
 from lightproto.detector import Detector
 
@@ -36,15 +36,13 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=2024)
     parser.add_argument("--min-score", type=float, default=None,
                         help="override the model's min_score (0 keeps every hypothesis, as the per-detection fit wants)")
-    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                        help="a detector option, VALUE as JSON (e.g. --set box_detector='\"oidv4\"')")
+    add_option_argument(parser)  # --set KEY=VALUE, as for `lightproto detect`
     args = parser.parse_args()
 
     torch.set_num_threads(args.threads)
-    overrides = {} if args.min_score is None else {"min_score": args.min_score}
-    for pair in args.set:
-        key, _, value = pair.partition("=")
-        overrides[key] = json.loads(value)
+    overrides = detector_overrides(args.options)
+    if args.min_score is not None:
+        overrides["min_score"] = args.min_score
     det = Detector.load(args.model, solver=args.solver, threads=args.threads, **overrides)
     print(f"lightproto detect benchmark: model {args.model}, backend {det.backend.name} "
           f"{det.backend.input_size[1]}x{det.backend.input_size[0]} stride {det.backend.stride}, solver {args.solver}, "

@@ -651,9 +651,9 @@ def _with_seeded(
     the same object, whatever its category, and is dropped (None: all are kept).
     """
     if seeded and dets and iou is not None:
-        from ..verification import pairwise_box_iou
+        from ..solvers import box_iou_2d
 
-        overlap = pairwise_box_iou(detection_boxes_2d(dets, camera), detection_boxes_2d(seeded, camera))
+        overlap = box_iou_2d(detection_boxes_2d(dets, camera), detection_boxes_2d(seeded, camera))
         dets = [d for d, row in zip(dets, overlap, strict=True) if not np.any(row >= iou)]
     return sorted([*seeded, *dets], key=lambda x: -x.score)
 
