@@ -499,6 +499,54 @@ def test_param_groups_leave_out_frozen_parameters_whatever_the_backend_lists():
     assert len(grouped) == n_trainable + 1
 
 
+def test_param_groups_give_the_pretrained_trunk_its_own_learning_rate_scale():
+    from lightproto.features import build_backend
+    from lightproto.training.loop import param_groups
+
+    backend = build_backend("mobilenet", {"trunk_weights": "oidv4", "input_size": [64, 96], "fpn_dim": 8,
+                                          "head_dim": 8, "feature_dim": 8, "finetune_blocks": 2})
+    vf = torch.nn.Parameter(torch.zeros(2, 3, 4))
+    tail = {id(p) for p in backend.trunk.parameters() if p.requires_grad}
+    assert tail and {id(p) for p in backend.pretrained_parameters()} == tail
+    groups = param_groups(backend, vf, 0.05, pretrained_lr_scale=0.1)
+    scaled = {id(p) for g in groups if g["lr_scale"] == 0.1 for p in g["params"]}
+    assert scaled == tail
+    assert {g["weight_decay"] for g in groups if g["lr_scale"] == 0.1} == {0.0, 0.05}  # biases keep no decay
+    plain = param_groups(backend, vf, 0.05)  # scale 1: the groups of earlier runs, so their checkpoints resume
+    assert len(plain) == 2 and all(g["lr_scale"] == 1.0 for g in plain)
+    assert {id(p) for g in plain for p in g["params"]} == {id(p) for g in groups for p in g["params"]}
+    # A randomly initialised trunk has nothing pretrained to protect.
+    random_trunk = build_backend("mobilenet", {"trunk_weights": None, "input_size": [64, 96], "fpn_dim": 8,
+                                               "head_dim": 8, "feature_dim": 8, "finetune_blocks": 2})
+    assert random_trunk.pretrained_parameters() == []
+
+
+def test_pretrained_lr_scale_slows_the_trunk_and_not_the_decoder(scenes, tmp_path):
+    cfg = {"trunk_weights": "oidv4", "input_size": [64, 96], "fpn_dim": 8, "head_dim": 8, "feature_dim": 8,
+           "finetune_blocks": 2}
+    start = None
+    changes = {}
+    for scale in (1.0, 1e-3):
+        path = train(_config(scenes, iterations=2, warmup=0, lr=1e-3, backend="mobilenet", backend_config=cfg,
+                             pretrained_lr_scale=scale), tmp_path / str(scale), progress=False)
+        trained = Detector.load(path).backend.state_dict()
+        if start is None:
+            from lightproto.features import build_backend
+
+            start = build_backend("mobilenet", cfg).state_dict()  # the same seed: the run's initial weights
+        n = len(Detector.load(path).backend.trunk.features)
+        moved = {k: float((trained[k].float() - start[k].float()).abs().max()) for k in start
+                 if trained[k].is_floating_point()}
+        changes[scale] = (max(v for k, v in moved.items() if k.startswith(f"trunk.features.{n - 1}.")),
+                          max(v for k, v in moved.items() if k.startswith("head_mean.")))
+        assert all(v == 0.0 for k, v in moved.items() if k.startswith("trunk.features.0."))  # frozen
+    (trunk_full, head_full), (trunk_slow, head_slow) = changes[1.0], changes[1e-3]
+    assert trunk_full > 1e-4 and trunk_slow < 0.01 * trunk_full  # Adam's step is about lr * scale
+    assert head_slow > 0.5 * head_full  # the decoder still trains at the full rate
+    with pytest.raises(InputError, match="pretrained_lr_scale"):
+        _config(scenes, pretrained_lr_scale=0.0)
+
+
 def test_resume_accepts_a_checkpoint_written_before_the_recipe_fields_existed(resumable, tmp_path):
     import io
 

@@ -23,6 +23,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--eta-min", type=float, default=1e-7)
     p.add_argument("--warmup", type=int, default=500)
     p.add_argument("--weight-decay", type=float, default=0.05)
+    p.add_argument("--pretrained-lr-scale", type=float, default=1.0, metavar="F",
+                   help="factor in (0, 1] on the learning rate of the backend's pretrained weights that train "
+                   "(a mobilenet trunk's finetune_blocks), beside a decoder trained from scratch")
     p.add_argument("--schedule", default="cosine", choices=["cosine", "one-cycle"],
                    help="learning-rate schedule: linear warm-up + cosine (official) or one-cycle; both anneal to "
                    "--eta-min at --iterations, and --resume continues the same curve")
@@ -89,6 +92,7 @@ def run(args: argparse.Namespace) -> int:
         eta_min=args.eta_min,
         warmup=args.warmup,
         weight_decay=args.weight_decay,
+        pretrained_lr_scale=args.pretrained_lr_scale,
         max_vertices_per_object=args.max_vertices or None,
         targets=args.targets,
         soft_sigma=args.soft_sigma,

@@ -512,6 +512,15 @@ class FeatureBackend(nn.Module, metaclass=abc.ABCMeta):
         """The parameters an optimiser should update (frozen parts excluded)."""
         return [p for p in self.parameters() if p.requires_grad]
 
+    def pretrained_parameters(self) -> list[nn.Parameter]:
+        """The trainable parameters that start from pretrained weights (a fine-tuned trunk).
+
+        Training scales their learning rate by ``TrainConfig.pretrained_lr_scale``, so that a
+        decoder trained from scratch can take large steps while the pretrained weights move
+        little. None here: a backend with pretrained weights overrides this.
+        """
+        return []
+
     def _register_pixel_stats(self) -> None:
         """ImageNet mean / std as non-persistent buffers (they follow ``.to(device)``, not in the state dict)."""
         self.register_buffer("pixel_mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False)

@@ -596,6 +596,12 @@ class MobilenetBackend(FeatureBackend):
         backend.trunk.load_state_dict(sd)
         return backend
 
+    def pretrained_parameters(self) -> list[nn.Parameter]:
+        """The fine-tuned trunk entries' parameters (``finetune_blocks``), when the trunk is pretrained."""
+        if self.options.trunk_weights is None:  # a randomly initialised trunk is trained like the decoder
+            return []
+        return [p for p in self.trunk.parameters() if p.requires_grad]
+
     def train(self, mode: bool = True) -> MobilenetBackend:
         """Set training mode; the trunk stays in eval mode (frozen BatchNorm statistics)."""
         super().train(mode)

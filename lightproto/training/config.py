@@ -74,6 +74,11 @@ class TrainConfig:
         eta_min: final learning rate of the cosine (paper 1e-7).
         warmup: linear warm-up iterations from 0 (official code 500).
         weight_decay: AdamW weight decay on weights and vertex features (paper 0.05).
+        pretrained_lr_scale: factor on the learning rate of the trainable parameters that
+            start from pretrained weights (the backend's ``pretrained_parameters``: a
+            ``mobilenet`` trunk's ``finetune_blocks``), in (0, 1]; 1 trains them like the rest.
+            Discriminative fine-tuning: a decoder trained from scratch wants steps that would
+            wash out what the trunk learnt from real photos.
         kappa: logit scale of the contrastive loss.
         mask_weight: weight of the dice loss (paper 1.0).
         fg_bce_weight: weight of a per-cell binary cross-entropy on the foreground maps, beside
@@ -136,6 +141,7 @@ class TrainConfig:
     eta_min: float = 1e-7
     warmup: int = 500
     weight_decay: float = 0.05
+    pretrained_lr_scale: float = 1.0
     kappa: float = KAPPA
     mask_weight: float = 1.0
     fg_bce_weight: float = 0.0
@@ -177,6 +183,7 @@ class TrainConfig:
         check_range("eta_min", self.eta_min, 0.0, self.lr)
         check_range("warmup", self.warmup, 0, None, integer=True)
         check_range("weight_decay", self.weight_decay, 0.0, None)
+        check_range("pretrained_lr_scale", self.pretrained_lr_scale, 0.0, 1.0, low_open=True)
         check_range("kappa", self.kappa, 0.0, None, low_open=True)
         check_range("mask_weight", self.mask_weight, 0.0, None)
         check_range("fg_bce_weight", self.fg_bce_weight, 0.0, None)

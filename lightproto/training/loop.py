@@ -97,16 +97,33 @@ def _log_validation(logf: IO[str], backend: Any, bank: Any, vf: nn.Parameter, co
     _write_record(logf, {"iteration": it, "val": validate(backend, bank, vf, config, it)})
 
 
-def param_groups(backend: FeatureBackend, vertex_features: nn.Parameter, weight_decay: float) -> list[dict[str, Any]]:
-    """AdamW groups: decay on conv / linear / attention weights and vertex features only (C.4)."""
+def param_groups(
+    backend: FeatureBackend, vertex_features: nn.Parameter, weight_decay: float, pretrained_lr_scale: float = 1.0
+) -> list[dict[str, Any]]:
+    """AdamW groups: decay on conv / linear / attention weights and vertex features only (C.4).
+
+    With ``pretrained_lr_scale`` other than 1, the backend's :meth:`pretrained_parameters` get
+    groups of their own whose ``"lr_scale"`` multiplies the schedule's learning rate; every
+    group carries an ``"lr_scale"`` (1 for the others).
+    """
+    pretrained = {id(p) for p in backend.pretrained_parameters()} if pretrained_lr_scale != 1.0 else set()
     decay: list[nn.Parameter] = [vertex_features]
     no_decay: list[nn.Parameter] = []
+    decay_pre: list[nn.Parameter] = []
+    no_decay_pre: list[nn.Parameter] = []
     for p in backend.trainable_parameters():
         if p.requires_grad:  # a frozen trunk gets no optimiser state, whatever the backend lists
-            (decay if p.ndim > 1 else no_decay).append(p)
-    groups = [{"params": decay, "weight_decay": weight_decay}]
+            if id(p) in pretrained:
+                (decay_pre if p.ndim > 1 else no_decay_pre).append(p)
+            else:
+                (decay if p.ndim > 1 else no_decay).append(p)
+    groups = [{"params": decay, "weight_decay": weight_decay, "lr_scale": 1.0}]
     if no_decay:
-        groups.append({"params": no_decay, "weight_decay": 0.0})
+        groups.append({"params": no_decay, "weight_decay": 0.0, "lr_scale": 1.0})
+    if decay_pre:
+        groups.append({"params": decay_pre, "weight_decay": weight_decay, "lr_scale": pretrained_lr_scale})
+    if no_decay_pre:
+        groups.append({"params": no_decay_pre, "weight_decay": 0.0, "lr_scale": pretrained_lr_scale})
     return groups
 
 
@@ -184,7 +201,9 @@ def _train(config: TrainConfig, out: Path, resume: bool, progress: bool, stop_at
     vertex_features = nn.Parameter(torch.from_numpy(np.asarray(bank.features, dtype=np.float32).copy()).to(device))
     valid = torch.from_numpy(np.asarray(bank.valid).copy()).to(device)
     prototype_vertices = torch.from_numpy(np.asarray(bank.vertices_padded, dtype=np.float32).copy()).to(device)
-    optimizer = torch.optim.AdamW(param_groups(backend, vertex_features, config.weight_decay), lr=config.lr)
+    optimizer = torch.optim.AdamW(
+        param_groups(backend, vertex_features, config.weight_decay, config.pretrained_lr_scale), lr=config.lr
+    )
     start, wall_before = 0, 0.0
     ckpt_path = out / "checkpoint.pt"
     if resume:
@@ -211,7 +230,7 @@ def _train(config: TrainConfig, out: Path, resume: bool, progress: bool, stop_at
         for batch in loader:
             lr = lr_at(it, config.lr, config.eta_min, config.warmup, config.iterations, config.schedule)
             for g in optimizer.param_groups:
-                g["lr"] = lr
+                g["lr"] = lr * g.get("lr_scale", 1.0)  # checkpoints of earlier runs have no "lr_scale"
             rng = np.random.default_rng([config.seed, 13, it])
             losses = compute_losses(backend, vertex_features, valid, batch, config, rng, prototype_vertices)
             optimizer.zero_grad(set_to_none=True)
