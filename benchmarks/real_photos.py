@@ -21,6 +21,14 @@ view, and the detector its default options unless ``--set`` overrides one. The t
   72 x 55 pixels, so a looser IoU than the mug's);
 * at most one detection in all on the photos without the six categories.
 
+Beyond those targets, two more positives (``--wallpapers``, Debian's ``lomiri-wallpapers``
+in ``/usr/share/backgrounds``): ``Picture_0B_by_freespace.jpg``, a red bowl seen from
+above, and ``Wine_by_Jakkub_Mede.jpg``, a wine bottle on a coffee table (small: 170 x 812 of
+2560 x 3837 pixels). They are two of the wallpapers that SynthNOCS's photo pool leaves out
+because they show a target-like object (``lightproto.data.synth.photos.DEFAULT_EXCLUDE``,
+``docs/photo_sources.md``), so no model has seen them. Each counts as found when a detection
+of its category overlaps its hand-annotated box by IoU >= 0.5.
+
 ``--out DIR`` writes one overlay per photo (``viz.draw_detections``); ``--gallery FILE`` writes
 the README's gallery: the overlays of the coffee cup, the camera and two photos without any of
 the six (``astronaut`` and ``stuff.jpg``, fixed in advance), 2 x 2, each captioned with what
@@ -46,7 +54,12 @@ from lightproto.detector import Detector, _image_box, box_iou
 # the cup without its saucer (handle included), and the video camera without the tripod.
 COFFEE_CUP_BOX = (172.0, 18.0, 412.0, 305.0)
 CAMERA_BOX = (255.0, 137.0, 327.0, 192.0)
+# The bowl's box is the bounding box of its red pixels (HSV hue < 15 or > 170, saturation > 120,
+# value > 60; the largest connected component); the bottle's, cork to base, was read off a crop.
+WALLPAPER_BOWL_BOX = (568.0, 216.0, 2553.0, 1730.0)
+WALLPAPER_BOTTLE_BOX = (1180.0, 458.0, 1350.0, 1270.0)
 OPENCV_SAMPLES = "/usr/share/doc/opencv-doc/examples/data"
+WALLPAPERS = "/usr/share/backgrounds"
 #: The photos of the gallery, in reading order.
 GALLERY = ("skimage coffee", "skimage camera", "skimage astronaut", "opencv stuff.jpg")
 
@@ -59,6 +72,7 @@ class Photo:
     load: Callable[[], np.ndarray]
     category: str | None = None
     box: tuple[float, float, float, float] | None = None
+    target: bool = True  # False: a positive beyond the issue's targets (the wallpapers)
 
 
 def _skimage(name: str) -> Callable[[], np.ndarray]:
@@ -89,8 +103,8 @@ def _file(path: Path) -> Callable[[], np.ndarray]:
     return load
 
 
-def photos(opencv_samples: Path) -> list[Photo]:
-    """The evaluation photos, positives first."""
+def photos(opencv_samples: Path, wallpapers: Path = Path(WALLPAPERS)) -> list[Photo]:
+    """The evaluation photos: the targets' positives, the negatives, then the extra positives."""
     return [
         Photo("skimage coffee", _skimage("coffee"), "mug", COFFEE_CUP_BOX),
         Photo("skimage camera", _skimage("camera"), "camera", CAMERA_BOX),
@@ -101,6 +115,8 @@ def photos(opencv_samples: Path) -> list[Photo]:
         Photo("sklearn flower.jpg", _sklearn("flower.jpg")),
         Photo("opencv stuff.jpg", _file(opencv_samples / "stuff.jpg")),
         Photo("opencv fruits.jpg", _file(opencv_samples / "fruits.jpg")),
+        Photo("lomiri bowl", _file(wallpapers / "Picture_0B_by_freespace.jpg"), "bowl", WALLPAPER_BOWL_BOX, False),
+        Photo("lomiri bottle", _file(wallpapers / "Wine_by_Jakkub_Mede.jpg"), "bottle", WALLPAPER_BOTTLE_BOX, False),
     ]
 
 
@@ -118,6 +134,8 @@ def main() -> None:
     parser.add_argument("--fov", type=float, default=60.0, help="horizontal field of view, degrees")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="a detector option (JSON)")
     parser.add_argument("--opencv-samples", type=Path, default=Path(OPENCV_SAMPLES))
+    parser.add_argument("--wallpapers", type=Path, default=Path(WALLPAPERS),
+                        help="folder of lomiri-wallpapers' bowl and bottle photos (extra positives)")
     parser.add_argument("--out", type=Path, default=None, help="write overlays here")
     parser.add_argument("--gallery", type=Path, default=None, help="write the 2 x 2 gallery image here (.jpg)")
     args = parser.parse_args()
@@ -126,10 +144,10 @@ def main() -> None:
     print(f"lightproto on real photos: model {args.model} (backend {det.backend.name}), fov {args.fov:g} deg, "
           f"options {dict(_parse_set(args.set)) or 'default'}")
     print(f"\n{'photo':<20} {'shows':<7} {'detections (category score [IoU with its box])':<60}")
-    negatives, negative_photos, positives = 0, 0, {}
+    negatives, negative_photos, positives, extra = 0, 0, {}, []
     missing = []
     tiles: dict[str, np.ndarray] = {}
-    for photo in photos(args.opencv_samples):
+    for photo in photos(args.opencv_samples, args.wallpapers):
         try:
             image = photo.load()
         except (ImportError, OSError, ValueError) as e:
@@ -152,8 +170,10 @@ def main() -> None:
         if photo.category is None:
             negatives += len(dets)
             negative_photos += 1
-        else:
+        elif photo.target:
             positives[photo.category] = (any(d.category == photo.category for d in dets), best_iou)
+        else:
+            extra.append((photo.name, photo.category, any(d.category == photo.category for d in dets), best_iou))
         if args.out is not None or (args.gallery is not None and photo.name in GALLERY):
             from lightproto.imageio import write_image
             from lightproto.viz import draw_detections
@@ -178,6 +198,12 @@ def main() -> None:
         print(f"  camera found as camera, IoU >= 0.25: {'yes' if ok else 'no'} (found {found}, best IoU {iou:.2f})")
     print(f"  detections on {negative_photos} photos without the six categories: {negatives} "
           f"(target <= 1): {'yes' if negatives <= 1 else 'no'}")
+    if extra:
+        print("beyond the targets")
+    for name, category, found, iou in extra:
+        ok = found and iou >= 0.5
+        label = f"{category} found as {category}, IoU >= 0.5:"
+        print(f"  {label:<37}{'yes' if ok else 'no'} (found {found}, best IoU {iou:.2f}; {name})")
     for m in missing:
         print(f"  left out: {m}")
     if args.gallery is not None:
