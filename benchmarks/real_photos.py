@@ -38,7 +38,6 @@ it shows and what was found.
 from __future__ import annotations
 
 import argparse
-import json
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -48,6 +47,7 @@ import numpy as np
 import cv2
 
 from lightproto import Camera
+from lightproto.commands import add_option_argument, detector_overrides
 from lightproto.detector import Detector, _image_box, box_iou
 
 # Hand-annotated 2D boxes [x0, y0, x1, y1] in pixels of the photos as the packages ship them:
@@ -120,19 +120,11 @@ def photos(opencv_samples: Path, wallpapers: Path = Path(WALLPAPERS)) -> list[Ph
     ]
 
 
-def _parse_set(pairs: list[str]) -> dict[str, object]:
-    out: dict[str, object] = {}
-    for pair in pairs:
-        key, _, value = pair.partition("=")
-        out[key] = json.loads(value)
-    return out
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--model", default="default")
     parser.add_argument("--fov", type=float, default=60.0, help="horizontal field of view, degrees")
-    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="a detector option (JSON)")
+    add_option_argument(parser)  # --set KEY=VALUE, as for `lightproto detect`
     parser.add_argument("--opencv-samples", type=Path, default=Path(OPENCV_SAMPLES))
     parser.add_argument("--wallpapers", type=Path, default=Path(WALLPAPERS),
                         help="folder of lomiri-wallpapers' bowl and bottle photos (extra positives)")
@@ -140,9 +132,10 @@ def main() -> None:
     parser.add_argument("--gallery", type=Path, default=None, help="write the 2 x 2 gallery image here (.jpg)")
     args = parser.parse_args()
 
-    det = Detector.load(args.model, **_parse_set(args.set))
+    overrides = detector_overrides(args.options)
+    det = Detector.load(args.model, **overrides)
     print(f"lightproto on real photos: model {args.model} (backend {det.backend.name}), fov {args.fov:g} deg, "
-          f"options {dict(_parse_set(args.set)) or 'default'}")
+          f"options {overrides or 'default'}")
     print(f"\n{'photo':<20} {'shows':<7} {'detections (category score [IoU with its box])':<60}")
     negatives, negative_photos, positives, extra = 0, 0, {}, []
     missing = []

@@ -524,20 +524,19 @@ def test_param_groups_give_the_pretrained_trunk_its_own_learning_rate_scale():
 def test_pretrained_lr_scale_slows_the_trunk_and_not_the_decoder(scenes, tmp_path):
     cfg = {"trunk_weights": "oidv4", "input_size": [64, 96], "fpn_dim": 8, "head_dim": 8, "feature_dim": 8,
            "finetune_blocks": 2}
-    start = None
+    from lightproto.features import build_backend
+
+    initial = build_backend("mobilenet", cfg)  # the backend's own seed: the runs' initial weights
+    start = initial.state_dict()
+    last = f"trunk.features.{len(initial.trunk.features) - 1}."
     changes = {}
     for scale in (1.0, 1e-3):
         path = train(_config(scenes, iterations=2, warmup=0, lr=1e-3, backend="mobilenet", backend_config=cfg,
                              pretrained_lr_scale=scale), tmp_path / str(scale), progress=False)
         trained = Detector.load(path).backend.state_dict()
-        if start is None:
-            from lightproto.features import build_backend
-
-            start = build_backend("mobilenet", cfg).state_dict()  # the same seed: the run's initial weights
-        n = len(Detector.load(path).backend.trunk.features)
         moved = {k: float((trained[k].float() - start[k].float()).abs().max()) for k in start
                  if trained[k].is_floating_point()}
-        changes[scale] = (max(v for k, v in moved.items() if k.startswith(f"trunk.features.{n - 1}.")),
+        changes[scale] = (max(v for k, v in moved.items() if k.startswith(last)),
                           max(v for k, v in moved.items() if k.startswith("head_mean.")))
         assert all(v == 0.0 for k, v in moved.items() if k.startswith("trunk.features.0."))  # frozen
     (trunk_full, head_full), (trunk_slow, head_slow) = changes[1.0], changes[1e-3]
