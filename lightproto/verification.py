@@ -41,6 +41,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import InputError
+from .solvers.suppress import box_iou_2d
 from .validation import check_range
 
 __all__ = [
@@ -51,7 +52,6 @@ __all__ = [
     "SSD_NMS_IOU",
     "Boxes2DDetections",
     "box_evidence",
-    "pairwise_box_iou",
     "ssd_detections",
 ]
 
@@ -80,31 +80,6 @@ SSD_MIN_SCORE = 0.5
 SSD_NMS_IOU = 0.4
 #: Names of the columns of :func:`box_evidence`.
 EVIDENCE_NAMES: tuple[str, str, str] = ("own", "other", "foreign")
-
-
-def pairwise_box_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """IoU of every box in ``a`` with every box in ``b``.
-
-    Args:
-        a: (M, 4) ``(x0, y0, x1, y1)``.
-        b: (N, 4) likewise.
-
-    Returns:
-        (M, N) float64 in [0, 1]; 0 where a box has no area.
-
-    Example:
-        >>> pairwise_box_iou(np.array([[0.0, 0, 2, 2]]), np.array([[1.0, 0, 3, 2], [5.0, 5, 6, 6]])).round(3).tolist()
-        [[0.333, 0.0]]
-    """
-    a = np.asarray(a, dtype=np.float64).reshape(-1, 4)
-    b = np.asarray(b, dtype=np.float64).reshape(-1, 4)
-    w = np.clip(np.minimum(a[:, None, 2], b[None, :, 2]) - np.maximum(a[:, None, 0], b[None, :, 0]), 0, None)
-    h = np.clip(np.minimum(a[:, None, 3], b[None, :, 3]) - np.maximum(a[:, None, 1], b[None, :, 1]), 0, None)
-    inter = w * h
-    area_a = np.clip(a[:, 2] - a[:, 0], 0, None) * np.clip(a[:, 3] - a[:, 1], 0, None)
-    area_b = np.clip(b[:, 2] - b[:, 0], 0, None) * np.clip(b[:, 3] - b[:, 1], 0, None)
-    union = area_a[:, None] + area_b[None, :] - inter
-    return np.divide(inter, union, out=np.zeros_like(inter), where=union > 0)
 
 
 def _columns(names: Sequence[str]) -> np.ndarray:
@@ -147,7 +122,7 @@ def box_evidence(
     out = np.zeros((len(det), 3))
     if len(det) == 0 or len(boxes) == 0:
         return out
-    near = pairwise_box_iou(det, boxes) >= min_iou  # (M, A)
+    near = box_iou_2d(det, boxes) >= min_iou  # (M, A)
     ours = sorted({n for names in SSD_CLASSES.values() for n in names})
     foreign = _columns([n for n in OIDV4_LABELS[1:] if n not in ours])
     own_other = {c: (_columns(SSD_CLASSES.get(c, ())), _columns([n for n in ours if n not in SSD_CLASSES.get(c, ())]))
@@ -233,7 +208,7 @@ def ssd_detections(
     score = p[np.arange(len(p)), best]
     keep = np.flatnonzero(np.isin(best, list(ours)) & (score >= min_score))
     keep = keep[np.argsort(-score[keep], kind="stable")]
-    iou = pairwise_box_iou(b[keep], b[keep])
+    iou = box_iou_2d(b[keep], b[keep])
     chosen: list[int] = []
     for i in range(len(keep)):
         if all(iou[i, j] <= nms_iou for j in chosen):

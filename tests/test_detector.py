@@ -472,7 +472,7 @@ def test_detect_in_boxes_answers_every_box_and_checks_its_arguments(tiny_model):
     again = det.detect_in_boxes(image, cam, np.array([[10, 10, 60, 50], [0, 0, 127, 95]]), np.array(["mug", "bowl"]))
     assert [d is None for d in again] == [d is None for d in out]  # numpy arrays, as a 2D detector gives them
     for boxes, cats, scores, match in [
-        (np.zeros((2, 3)), ["mug", "mug"], None, "boxes must be an"),
+        (np.zeros((2, 3)), ["mug", "mug"], None, r"boxes must be \(N, 4\)"),
         ([[5, 5, 5, 9]], ["mug"], None, "u1 > u0"),
         ([[0, 0, 9, np.nan]], ["mug"], None, "finite"),
         ([[0, 0, 9, 9]], ["cup"], None, "unknown"),

@@ -10,23 +10,8 @@ from lightproto.verification import (
     OIDV4_LABELS,
     SSD_CLASSES,
     box_evidence,
-    pairwise_box_iou,
     ssd_detections,
 )
-
-
-def test_pairwise_iou_matches_a_loop():
-    rng = np.random.default_rng(1)
-    a = np.sort(rng.uniform(0, 10, (7, 2, 2)), axis=1).transpose(0, 2, 1).reshape(7, 4)[:, [0, 2, 1, 3]]
-    b = np.sort(rng.uniform(0, 10, (5, 2, 2)), axis=1).transpose(0, 2, 1).reshape(5, 4)[:, [0, 2, 1, 3]]
-    got = pairwise_box_iou(a, b)
-    for i in range(7):
-        for j in range(5):
-            iw = max(0.0, min(a[i, 2], b[j, 2]) - max(a[i, 0], b[j, 0]))
-            ih = max(0.0, min(a[i, 3], b[j, 3]) - max(a[i, 1], b[j, 1]))
-            union = (a[i, 2] - a[i, 0]) * (a[i, 3] - a[i, 1]) + (b[j, 2] - b[j, 0]) * (b[j, 3] - b[j, 1]) - iw * ih
-            assert got[i, j] == pytest.approx(iw * ih / union)
-    assert pairwise_box_iou(np.zeros((1, 4)), np.zeros((1, 4)))[0, 0] == 0.0
 
 
 def test_box_evidence_reads_own_other_and_foreign_classes():

@@ -52,7 +52,7 @@ from ..io.exif import ExifInfo
 from ..io.images import read_photo
 from ..matching import CategoryMatches, match_category, match_features
 from ..types import F64, Camera, Detection, PoseHypothesis
-from ..validation import as_image, check_range
+from ..validation import as_boxes, as_image, check_range
 from ..verification import Boxes2DDetections
 from .model import load_model
 from .options import CATEGORY_LISTS, DetectorOptions
@@ -336,14 +336,9 @@ class Detector:
 
     def _check_boxes(self, boxes: Any, categories: Any, scores: Any) -> tuple[F64, list[int], F64 | None]:
         """``detect_in_boxes``'s arguments as (M, 4) boxes, category ids and (M,) scores or None."""
-        try:
-            box = np.asarray(boxes, dtype=np.float64)
-        except (TypeError, ValueError):
-            raise InputError(f"boxes must be an (M, 4) float array, got {describe(boxes)}") from None
-        if box.ndim != 2 or box.shape[1] != 4 or not np.all(np.isfinite(box)):
-            raise InputError(f"boxes must be an (M, 4) array of finite (u0, v0, u1, v1), got shape {box.shape}")
+        box = as_boxes(boxes, "boxes")
         if np.any(box[:, 2] <= box[:, 0]) or np.any(box[:, 3] <= box[:, 1]):
-            raise InputError("boxes must have u1 > u0 and v1 > v0")
+            raise InputError("boxes must have u1 > u0 and v1 > v0: a box without area holds no cell to pose")
         if isinstance(categories, np.ndarray) and categories.ndim == 1:
             categories = categories.tolist()  # a detector's label array
         if isinstance(categories, str) or not isinstance(categories, Sequence) or len(categories) != len(box):

@@ -23,7 +23,8 @@ from lightproto.features.ssd import (
     shipped_detector,
     ssd_anchors,
 )
-from lightproto.verification import OIDV4_LABELS, pairwise_box_iou
+from lightproto.solvers import box_iou_2d
+from lightproto.verification import OIDV4_LABELS
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -154,7 +155,7 @@ def test_shipped_ssd_knows_a_cup_when_it_sees_one():
     assert hashlib.sha256(SSD_HEAD_FILE.read_bytes()).hexdigest() in notice
     i = int(np.argmax(out.probabilities[:, OIDV4_LABELS.index("Coffee cup")]))
     cup = np.array([172.0, 18.0, 412.0, 305.0])  # benchmarks/real_photos.py's hand-annotated box
-    assert pairwise_box_iou(out.boxes[i : i + 1], cup[None])[0, 0] > 0.6
+    assert box_iou_2d(out.boxes[i : i + 1], cup[None])[0, 0] > 0.6
 
 
 def test_label_tables_agree():

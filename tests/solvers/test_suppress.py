@@ -42,6 +42,20 @@ def test_suppress_duplicate_translations_validates():
         suppress_duplicate_translations(np.zeros((2, 3)), [1.0, 2.0], -1.0)
 
 
+def test_box_iou_2d_matches_a_loop():
+    rng = np.random.default_rng(1)
+    a = np.sort(rng.uniform(0, 10, (7, 2, 2)), axis=1).transpose(0, 2, 1).reshape(7, 4)[:, [0, 2, 1, 3]]
+    b = np.sort(rng.uniform(0, 10, (5, 2, 2)), axis=1).transpose(0, 2, 1).reshape(5, 4)[:, [0, 2, 1, 3]]
+    got = box_iou_2d(a, b)
+    for i in range(7):
+        for j in range(5):
+            iw = max(0.0, min(a[i, 2], b[j, 2]) - max(a[i, 0], b[j, 0]))
+            ih = max(0.0, min(a[i, 3], b[j, 3]) - max(a[i, 1], b[j, 1]))
+            union = (a[i, 2] - a[i, 0]) * (a[i, 3] - a[i, 1]) + (b[j, 2] - b[j, 0]) * (b[j, 3] - b[j, 1]) - iw * ih
+            assert got[i, j] == pytest.approx(iw * ih / union)
+    assert box_iou_2d(np.zeros((1, 4)), np.zeros((1, 4)))[0, 0] == 0.0
+
+
 def test_box_iou_2d_is_symmetric_and_one_on_itself():
     rng = np.random.default_rng(1)
     lo = rng.uniform(0, 50, (12, 2))
