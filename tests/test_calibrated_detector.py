@@ -97,14 +97,21 @@ def test_the_shipped_default_is_calibrated_and_drops_what_is_probably_wrong(samp
     assert len(everything) > len(dets)
 
 
-@pytest.mark.parametrize(("name", "finetuned"), [("mobilenet", 0), ("mobilenet-finetuned", 8)])
-def test_the_shipped_mobilenet_models_load_by_name_and_detect(sample, name, finetuned):
+@pytest.mark.parametrize(("name", "backend", "finetuned", "boxes"), [
+    ("default", "mobilenet", 8, "oidv4"),
+    ("conv", "conv", None, None),
+    ("mobilenet", "mobilenet", 0, None),
+    ("mobilenet-finetuned", "mobilenet", 8, None),
+])
+def test_the_shipped_models_load_by_name_and_detect(sample, name, backend, finetuned, boxes):
     from lightproto.detector.model import SHIPPED_MODELS, model_path
 
     assert model_path(name) == SHIPPED_MODELS[name] and model_path(name).is_file()
     det = Detector.load(name)
-    assert det.backend.name == "mobilenet" and det.backend.config["trunk_weights"] == "oidv4"
-    assert det.backend.config["finetune_blocks"] == finetuned
+    assert det.backend.name == backend and det.options.box_detector == boxes
+    if backend == "mobilenet":
+        assert det.backend.config["trunk_weights"] == "oidv4"
+        assert det.backend.config["finetune_blocks"] == finetuned
     assert det.score_calibration is not None and det.options.min_score == 0.5
     assert det.categories == Detector.load("default").categories
     everything = det.with_options(min_score=0.0)(sample.image, sample.camera)

@@ -137,7 +137,7 @@ def test_init_trainable_fine_tunes_the_chosen_trunk_entries_of_a_frozen_trunk_mo
         train(_config(scenes, iterations=1, init_from=str(first), init_trainable={"fpn_dim": 16}),
               tmp_path / "c", progress=False)
     with pytest.raises(InputError, match=r"init_trainable may only set \[\]"):
-        train(_config(scenes, iterations=1, init_from="default", init_trainable={"finetune_blocks": 2}),
+        train(_config(scenes, iterations=1, init_from="conv", init_trainable={"finetune_blocks": 2}),
               tmp_path / "d", progress=False)
     with pytest.raises(InputError, match="init_trainable needs init_from"):
         _config(scenes, init_trainable={"finetune_blocks": 2})

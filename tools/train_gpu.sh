@@ -11,8 +11,10 @@
 #
 # Every knob below can be set from the environment (e.g. ITERATIONS=2000 tools/train_gpu.sh OUT).
 #
-# The recipe is the README's CPU mobilenet run (frozen MediaPipe trunk, "oidv4" preset, cells-hard
-# targets, foreground BCE, one-cycle), with these changes for the GPU:
+# The recipe is the README's CPU run of the default model (MediaPipe's "oidv4" trunk with its last 8
+# entries fine-tuned from the first iteration at a quarter of the decoder's learning rate, cells-hard
+# targets, foreground BCE, one one-cycle schedule, 30 % object-free samples), with these changes for
+# the GPU:
 #   * --device cuda --amp: the backend's forward pass under bfloat16 autocast, losses in float32.
 #   * batch 32 instead of 8, lr 4e-3 instead of 2e-3: 32 images keep the GPU busy while 12 data
 #     workers can still feed it (annotating costs about 36 CPU-ms per image, so 12 workers supply
@@ -27,9 +29,9 @@
 # image; with --photos 19.4 / 40 = 0.49; --negatives 6.3 / 40 = 0.16. On 16 workers at an assumed
 # 85 % parallel efficiency (13.6 cores), and a CPU second there taken as one here:
 #   render train  4000 images with photos   4000 x 0.49 / 13.6  ~ 145 s
-#   render neg     700 object-free samples   700 x 0.16 / 13.6  ~   8 s
+#   render neg    1700 object-free samples  1700 x 0.16 / 13.6  ~  20 s
 #   render test    100 plain scenes          100 x 0.16 / 13.6  ~   1 s   (+ ~5 s start-up per split)
-#   train         the rest of the budget less EVAL_RESERVE_S    ~ 330 s
+#   train         the rest of the budget less EVAL_RESERVE_S    ~ 320 s
 #   check + evaluate on the CPU (100 images, 16 threads)        ~  60 s   (EVAL_RESERVE_S = 90, which
 #                                                 also covers the training run's start-up and model file)
 # The iteration count (ITERATIONS = 1500, i.e. 4.5 iterations per second) is a GUESS: no GPU was
@@ -37,7 +39,9 @@
 # the first GPU run: the script prints the measured iterations per second; set ITERATIONS to about
 # that times the training seconds it prints. Whatever ITERATIONS is, training stops at the deadline
 # (lightproto train --max-minutes): a stopped run still writes its model, but its one-cycle schedule,
-# planned for ITERATIONS, has not annealed, so the printed table then understates the recipe.
+# planned for ITERATIONS, has not annealed, so the printed table then understates the recipe. Training
+# the trunk's last 8 entries makes each step dearer than a frozen trunk's (on the CPU 7 % dearer: 1.57
+# against 1.47 s per batch of 8, README "Real photos"): another reason to check the rate.
 set -euo pipefail
 
 if [[ $# -ne 1 || $1 == -* ]]; then
@@ -50,7 +54,7 @@ BUDGET_S=${BUDGET_S:-600}            # wall-clock seconds for the whole script
 EVAL_RESERVE_S=${EVAL_RESERVE_S:-90} # seconds kept for the CPU check and the evaluation
 RENDER_WORKERS=${RENDER_WORKERS:-16}
 N_TRAIN=${N_TRAIN:-4000}
-N_NEG=${N_NEG:-700}
+N_NEG=${N_NEG:-1700}
 N_TEST=${N_TEST:-100}
 SIZE=${SIZE:-384x288}
 ITERATIONS=${ITERATIONS:-1500}
@@ -97,7 +101,7 @@ if ((${#photos[@]})); then
     lightproto synth "$DATA" --split neg --images "$N_NEG" --seed 1 --size "$SIZE" --workers "$RENDER_WORKERS" \
         --negatives "${photos[@]}" --no-progress
     train_data+=("$DATA::neg")
-    weights=(--weights 0.85 0.15)
+    weights=(--weights 0.7 0.3) # the CPU recipe's share of object-free samples
 else
     echo "no wallpaper photos in ${PHOTO_DIRS[*]}: plain procedural backgrounds and no object-free negatives" \
         "(apt-get install plasma-workspace-wallpapers mate-backgrounds lomiri-wallpapers gnome-backgrounds" \
@@ -120,8 +124,9 @@ eta_min=$(awk -v lr="$LR" 'BEGIN { printf "%g", lr / 1000 }')
 stage "train $ITERATIONS iterations of batch $BATCH on cuda (at most $max_minutes min)"
 rm -f "$OUT/train.jsonl" "$OUT/checkpoint.pt" # a new run, not a resume
 lightproto train --data "${train_data[@]}" "${weights[@]}" --out "$OUT" \
-    --backend mobilenet --backend-config '{"preset": "oidv4", "fpn_dim": 96, "head_dim": 64}' \
-    --iterations "$ITERATIONS" --batch-size "$BATCH" --lr "$LR" --eta-min "$eta_min" --warmup "$warmup" \
+    --backend mobilenet --backend-config '{"preset": "oidv4", "fpn_dim": 96, "head_dim": 64, "finetune_blocks": 8}' \
+    --iterations "$ITERATIONS" --batch-size "$BATCH" --lr "$LR" --pretrained-lr-scale 0.25 --eta-min "$eta_min" \
+    --warmup "$warmup" \
     --schedule one-cycle --targets cells-hard --max-cells 256 --fg-bce-weight 1.0 \
     --device cuda --amp --threads 4 --workers "$WORKERS" --log-every 50 --checkpoint-every 500 \
     --max-minutes "$max_minutes"

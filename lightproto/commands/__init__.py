@@ -11,7 +11,7 @@ __all__ = ["SHIPPED_MODEL_NAMES", "add_model_argument", "add_option_argument", "
 #: The names of :data:`lightproto.detector.model.SHIPPED_MODELS`, for the help texts: the
 #: command line is built without importing the detector (``lightproto solve`` never loads
 #: torch), so the names are written here and a test keeps them equal.
-SHIPPED_MODEL_NAMES = ("default", "mobilenet", "mobilenet-finetuned")
+SHIPPED_MODEL_NAMES = ("default", "conv", "mobilenet", "mobilenet-finetuned")
 
 
 def add_model_argument(parser: argparse.ArgumentParser | Any) -> None:

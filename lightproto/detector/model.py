@@ -24,13 +24,16 @@ log = logging.getLogger(__name__)
 #: Path of the shipped default model file.
 DEFAULT_MODEL = Path(__file__).resolve().parents[1] / "models" / "default.pt"
 
-#: The model files that ship with lightproto, by name (README, "Real photos"): ``default``
-#: (the ``conv`` backend, the fastest), ``mobilenet`` (the frozen MobileNetV2 trunk pretrained
-#: on Open Images: the fewest false detections on real photos, 1.5x slower) and
-#: ``mobilenet-finetuned`` (the same model with the trunk's last 8 entries fine-tuned on
-#: SynthNOCS: about twice the default's SynthNOCS accuracy, as slow as ``mobilenet``).
+#: The model files that ship with lightproto, by name (README, "The default model"): ``default``
+#: (the ``mobilenet`` backend, its Open Images trunk's last 8 entries fine-tuned from the start in
+#: one 8,000-iteration schedule, with the shipped SSD's boxes seeding detections:
+#: ``box_detector="oidv4"``), ``conv`` (the previous default: a small CNN trained from scratch,
+#: the fastest and the least accurate), ``mobilenet`` (the frozen trunk: the fewest false
+#: detections on real photos) and ``mobilenet-finetuned`` (the trunk fine-tuned over six stages:
+#: a little more accurate on SynthNOCS than ``default``, without the SSD's boxes).
 SHIPPED_MODELS: dict[str, Path] = {
     "default": DEFAULT_MODEL,
+    "conv": DEFAULT_MODEL.with_name("conv.pt"),
     "mobilenet": DEFAULT_MODEL.with_name("mobilenet.pt"),
     "mobilenet-finetuned": DEFAULT_MODEL.with_name("mobilenet_finetuned.pt"),
 }
