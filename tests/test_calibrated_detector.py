@@ -227,3 +227,23 @@ def test_the_command_line_names_every_shipped_model():
     from lightproto.detector.model import SHIPPED_MODELS
 
     assert SHIPPED_MODEL_NAMES == tuple(SHIPPED_MODELS)
+
+
+def test_notice_lists_every_shipped_file_with_third_party_weights_by_its_sha256():
+    """lightproto/models/NOTICE.md names each file built on MediaPipe's weights with its current sha256.
+
+    Every shipped ``.pt`` but ``conv.pt`` (trained from scratch, no third-party weights) holds the
+    MediaPipe trunk or head, so a retrained or recalibrated model file must update its row.
+    """
+    import hashlib
+    import re
+
+    from lightproto.detector.model import DEFAULT_MODEL
+
+    models = DEFAULT_MODEL.parent
+    rows = dict(re.findall(r"^\| `([\w.-]+\.pt)`[^|]* \| `([0-9a-f]{64})` \|$", (models / "NOTICE.md").read_text(),
+                           flags=re.MULTILINE))
+    shipped = {p.name for p in models.glob("*.pt")} - {"conv.pt"}
+    assert shipped and set(rows) == shipped
+    for name, digest in rows.items():
+        assert hashlib.sha256((models / name).read_bytes()).hexdigest() == digest, name
