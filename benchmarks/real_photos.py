@@ -48,7 +48,9 @@ import cv2
 
 from lightproto import Camera
 from lightproto.commands import add_option_argument, detector_overrides
-from lightproto.detector import Detector, _image_box, box_iou
+from lightproto.detector import Detector
+from lightproto.detector.core import detection_boxes_2d
+from lightproto.solvers import box_iou_2d
 
 # Hand-annotated 2D boxes [x0, y0, x1, y1] in pixels of the photos as the packages ship them:
 # the cup without its saucer (handle included), and the video camera without the tripod.
@@ -151,10 +153,11 @@ def main() -> None:
         dets = det(image, cam)
         cells = []
         best_iou = 0.0
-        for d in dets:
+        ious = box_iou_2d(detection_boxes_2d(dets, cam), np.array([photo.box]))[:, 0] if photo.box is not None else None
+        for i, d in enumerate(dets):
             text = f"{d.category} {d.score:.2f}"
-            if photo.box is not None:
-                iou = float(box_iou(_image_box(d, cam.K, cam)[None], np.array([photo.box]))[0, 0])
+            if ious is not None:
+                iou = float(ious[i])
                 text += f" [{iou:.2f}]"
                 if d.category == photo.category:
                     best_iou = max(best_iou, iou)

@@ -126,8 +126,7 @@ rm -f "$OUT/train.jsonl" "$OUT/checkpoint.pt" # a new run, not a resume
 lightproto train --data "${train_data[@]}" "${weights[@]}" --out "$OUT" \
     --backend mobilenet --backend-config '{"preset": "oidv4", "fpn_dim": 96, "head_dim": 64, "finetune_blocks": 8}' \
     --iterations "$ITERATIONS" --batch-size "$BATCH" --lr "$LR" --pretrained-lr-scale 0.25 --eta-min "$eta_min" \
-    --warmup "$warmup" \
-    --schedule one-cycle --targets cells-hard --max-cells 256 --fg-bce-weight 1.0 \
+    --warmup "$warmup" --schedule one-cycle --targets cells-hard --max-cells 256 --fg-bce-weight 1.0 \
     --device cuda --amp --threads 4 --workers "$WORKERS" --log-every 50 --checkpoint-every 500 \
     --max-minutes "$max_minutes"
 
