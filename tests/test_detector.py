@@ -463,6 +463,39 @@ def test_detect_in_boxes_poses_each_box_with_the_given_category(oracle_model, cu
     assert own[0] is not None and 0.0 <= own[0].score <= 1.0
 
 
+def test_box_detections_reuse_a_one_stage_pose_of_the_same_object(oracle_model, cuboid_dataset):
+    """A box that a one-stage detection of its category covers takes that pose, re-scored; others are posed."""
+    from lightproto.detector.core import detection_boxes_2d
+
+    root, truth = cuboid_dataset
+    det = Detector.load(oracle_model)
+    sample = next(iter(NOCSDataset(root, camera=CAM)))
+    fm = _oracle_feature_maps(det, sample)
+    matches, _, cell = det.match_maps(fm, sample.image.shape[:2])
+    posed = det.with_options(min_score=0.0).solve(matches, sample.camera, cell, sample.image)
+    assert len(posed) >= 2
+    boxes = detection_boxes_2d(posed, sample.camera)
+    first, second = posed[0], posed[1]
+    wrong = next(c for c in range(len(det.categories)) if c != second.category_id)
+    cats, scores = [first.category_id, second.category_id, wrong], np.array([0.8, 0.7, 0.6])
+    box3 = np.vstack([boxes[0], boxes[1], boxes[1]])
+    found = det._box_detections(fm, sample.image, sample.camera, 4.0, box3, cats, scores, posed=posed, reuse_iou=0.5)
+    # the first two boxes are the one-stage detections themselves, with the boxes' scores
+    for d, p, s in zip(found[:2], posed[:2], scores[:2], strict=True):
+        assert d is not None and d.score == s
+        np.testing.assert_array_equal(d.rotation, p.rotation)
+        np.testing.assert_array_equal(d.translation_normalized, p.translation_normalized)
+    # another category on the second box is posed by an extraction of its own, never the bowl's pose
+    assert found[2] is None or found[2].category_id == wrong
+    # one detection serves one box: the same box twice reuses it once, the other is posed afresh
+    twice = det._box_detections(fm, sample.image, sample.camera, 4.0, np.vstack([boxes[0], boxes[0]]),
+                                [first.category_id] * 2, None, posed=posed, reuse_iou=0.5)
+    assert twice[0] is posed[0] and twice[1] is not posed[0]
+    # without reuse (reuse_iou None) every box is extracted: same object, a pose of its own
+    fresh = det._box_detections(fm, sample.image, sample.camera, 4.0, box3[:1], cats[:1], None, posed=posed)
+    assert fresh[0] is not None and fresh[0] is not posed[0] and fresh[0].category_id == first.category_id
+
+
 def test_detect_in_boxes_answers_every_box_and_checks_its_arguments(tiny_model):
     det = Detector.load(tiny_model)
     image = np.zeros((96, 128, 3), np.uint8)

@@ -202,7 +202,8 @@ class Detector:
             calibration = None if stored is None else ScoreCalibration.from_dict(stored)
         except ModelError as exc:
             raise ModelError(f"{str(parts.path)!r}: {exc}") from None
-        return cls(parts.backend, parts.bank, options, scale_estimator, meta={"path": str(parts.path), **parts.meta},
+        backend = _channels_last(parts.backend)
+        return cls(backend, parts.bank, options, scale_estimator, meta={"path": str(parts.path), **parts.meta},
                    score_calibration=calibration)
 
     def with_options(self, **changes: Any) -> Detector:
@@ -356,15 +357,27 @@ class Detector:
 
     def _box_detections(
         self, fm: Any, rgb: np.ndarray, camera: Camera, cell: float, boxes: F64, category_ids: Sequence[int],
-        scores: F64 | None,
+        scores: F64 | None, posed: Sequence[Detection] = (), reuse_iou: float | None = None,
     ) -> list[Detection | None]:
-        """One detection (or None) per box of ``rgb``'s pixels, from feature maps already computed."""
+        """One detection (or None) per box of ``rgb``'s pixels, from feature maps already computed.
+
+        ``posed`` are the image's one-stage detections: a box that one of them of the box's
+        category overlaps by ``reuse_iou`` or more (its projected box; None: never) takes
+        that detection, re-scored, instead of an extraction of its own (each one-stage
+        detection serves one box, the best-overlapping, boxes in order). The two poses are
+        of the same object, and the one-stage one had all of the category's matches.
+        """
         hc, wc = fm.mean.shape[-2:]
         pixels = self.cell_pixels(rgb.shape[:2], (int(hc), int(wc)))
         solo = self.with_options(max_instances=1, min_score=0.0, cross_category_iou=None, categories=None,
                                  box_detector=None)
+        reuse = _reusable(posed, camera, boxes, category_ids, reuse_iou)
         out: list[Detection | None] = []
         for k, (b, c) in enumerate(zip(boxes, category_ids, strict=True)):
+            if reuse[k] is not None:
+                d = reuse[k]
+                out.append(d if scores is None else dataclasses.replace(d, score=float(scores[k])))
+                continue
             region = (pixels[..., 0] >= b[0]) & (pixels[..., 0] <= b[2]) & (pixels[..., 1] >= b[1]) & (
                 pixels[..., 1] <= b[3]
             )
@@ -580,7 +593,8 @@ class Detector:
             t2 = time.perf_counter()
             found = self.boxes_2d(image)
             ids = [self.bank.index(c) for c in found.categories]
-            seeded = self._box_detections(feature_maps, image, camera, cell_size, found.boxes, ids, found.scores)
+            seeded = self._box_detections(feature_maps, image, camera, cell_size, found.boxes, ids, found.scores,
+                                          posed=dets, reuse_iou=o.cross_category_iou)
             dets = _with_seeded([d for d in seeded if d is not None], dets, camera, o.cross_category_iou)
             spent["boxes2d"] = time.perf_counter() - t2
         if o.min_score > 0.0:
@@ -636,6 +650,30 @@ class Detector:
         return [dets[i] for i in keep]
 
 
+def _reusable(
+    posed: Sequence[Detection], camera: Camera, boxes: F64, category_ids: Sequence[int], iou: float | None
+) -> list[Detection | None]:
+    """For each box, the one-stage detection of its category that overlaps it by ``iou`` or more, or None.
+
+    Boxes are served in order; each detection goes to one box at most, the box's best
+    unused match by projected-box IoU.
+    """
+    found: list[Detection | None] = [None] * len(boxes)
+    if not posed or iou is None or len(boxes) == 0:
+        return found
+    from ..solvers import box_iou_2d
+
+    overlap = box_iou_2d(boxes, detection_boxes_2d(posed, camera))
+    same = np.asarray(category_ids)[:, None] == np.array([d.category_id for d in posed])[None, :]
+    overlap = np.where(same & (overlap >= iou), overlap, -1.0)
+    for k in range(len(boxes)):
+        j = int(np.argmax(overlap[k]))
+        if overlap[k, j] >= 0.0:
+            found[k] = posed[j]
+            overlap[:, j] = -1.0
+    return found
+
+
 def _with_seeded(
     seeded: list[Detection], dets: list[Detection], camera: Camera, iou: float | None
 ) -> list[Detection]:
@@ -651,6 +689,21 @@ def _with_seeded(
         overlap = box_iou_2d(detection_boxes_2d(dets, camera), detection_boxes_2d(seeded, camera))
         dets = [d for d, row in zip(dets, overlap, strict=True) if not np.any(row >= iou)]
     return sorted([*seeded, *dets], key=lambda x: -x.score)
+
+
+def _channels_last(module: Any) -> Any:
+    """``module`` with its convolution weights in channels-last (NHWC) layout, in place.
+
+    torch's CPU convolutions (oneDNN) run faster on it, and the activations after the
+    first convolution stay channels-last. On the 2-core AMD machine of issue 14 the
+    detector's feature stage took 34.5 ms instead of 39.0 with the ``mobilenet`` default and
+    17.3 instead of 18.3 with ``conv`` (medians over 48 SynthNOCS images, interleaved; the
+    image tensor, a permuted HWC array, was channels-last already). The values are those of
+    the NCHW layout up to float rounding; 2D weights (linear layers) are left as they are.
+    """
+    import torch
+
+    return module.to(memory_format=torch.channels_last)
 
 
 def _to_full_pixels(dets: list[Detection], factor: int) -> list[Detection]:

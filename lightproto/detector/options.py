@@ -179,10 +179,13 @@ class DetectorOptions:
             (False gives the raw ``coverage * similarity``, which ``lightproto calibrate`` fits).
         box_detector: None, or a 2D detector of :data:`BOX_DETECTORS` whose boxes seed
             detections besides the one-stage ones: ``"oidv4"`` runs the shipped Open Images
-            SSD (about 50 ms per image on 2 cores) and poses one instance of its category
+            SSD (30-40 ms per image on 2 cores) and poses one instance of its category
             in each of its boxes (:meth:`~lightproto.detector.Detector.detect_in_boxes`);
             such a detection scores the box's score and takes precedence over the
             one-stage detections its projected box overlaps by ``cross_category_iou``.
+            A box that a one-stage detection of its own category already overlaps by
+            ``cross_category_iou`` takes that detection's pose instead of an extraction
+            of its own (the same object, posed from all of the category's matches).
         box_min_score: least score of a box of ``box_detector`` (0.5: MediaPipe
             Objectron's default ``min_detection_confidence`` for the same SSD).
         seed: seeds every random choice of the solvers.

@@ -270,6 +270,10 @@ class Oidv4Detector:
             raise ModelError(f"the SSD's weights do not fit: {exc}") from None
         for p in (*self.trunk.parameters(), *self.head.parameters()):
             p.requires_grad_(False)
+        # channels-last (NHWC) weights: torch's CPU convolutions run faster on them (SSD forward
+        # 34 instead of 39 ms on 2 cores, interleaved medians; same values up to float rounding)
+        self.trunk.to(memory_format=torch.channels_last)
+        self.head.to(memory_format=torch.channels_last)
         self.anchors = ssd_anchors(SSD_INPUT_SIZE)
 
     def raw(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
