@@ -38,6 +38,7 @@ __all__ = [
     "PoseHypothesis",
     "Detection",
     "FeatureMaps",
+    "TrunkMap",
 ]
 
 #: The six NOCS categories in the order of their 1-based NOCS ids (bottle = 1).
@@ -205,6 +206,29 @@ class Detection:
         }
 
 
+@dataclass(frozen=True, eq=False)
+class TrunkMap:
+    """An activation of a pretrained trunk that another network on the same trunk continues from.
+
+    The ``mobilenet`` backend runs MediaPipe's Open Images MobileNetV2 trunk, whose leading
+    entries it keeps frozen; the shipped 2D box detector (:mod:`lightproto.features.ssd`) runs
+    the same trunk. The backend hands over its activation after those entries, and the
+    detector goes on from there instead of running them again on the image.
+
+    Attributes:
+        weights: the pretrained weights that computed it (``"oidv4"``: MediaPipe's trunk).
+        entries: how many leading trunk entries (``features[:entries]``) produced it, every
+            one with those weights unchanged.
+        tensor: (B, C, h, w) float tensor, the activation after them.
+        input_size: (H, W) pixels of the trunk's input (the backend's ``input_size``).
+    """
+
+    weights: str
+    entries: int
+    tensor: Any
+    input_size: tuple[int, int]
+
+
 @dataclass(eq=False)
 class FeatureMaps:
     """What a feature backend returns for a batch of images (torch tensors).
@@ -218,6 +242,9 @@ class FeatureMaps:
         fg_instance: (B, h, w) tensor in [0, 1], or None.
         stride: pixels of the backend's input image per feature cell; cell (i, j) is
             centred on input pixel (stride * j + (stride - 1) / 2, stride * i + (stride - 1) / 2).
+        trunk: None, or a :class:`TrunkMap` of a pretrained trunk that the 2D box detector
+            can continue from (the ``mobilenet`` backend sets it when asked,
+            :meth:`~lightproto.features.mobilenet.MobilenetBackend.keep_trunk_map`).
     """
 
     mean: torch.Tensor
@@ -225,6 +252,7 @@ class FeatureMaps:
     fg_mean: torch.Tensor | None
     fg_instance: torch.Tensor | None
     stride: int
+    trunk: TrunkMap | None = None
 
     def __post_init__(self) -> None:
         if getattr(self.mean, "ndim", None) != 4:

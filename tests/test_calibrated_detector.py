@@ -112,6 +112,18 @@ def test_the_shipped_models_load_by_name_and_detect(sample, name, backend, finet
     if backend == "mobilenet":
         assert det.backend.config["trunk_weights"] == "oidv4"
         assert det.backend.config["finetune_blocks"] == finetuned
+        # the SSD goes on from the frozen entries: all of them up to the one it reads inside (14)
+        fm = det.features(sample.image)
+        assert fm.trunk is not None and fm.trunk.entries == min(19 - finetuned, 14)
+        from lightproto.features.ssd import shipped_detector
+        from lightproto.verification import ssd_detections
+
+        shared = det.with_options(box_detector="oidv4").boxes_2d(sample.image, fm)
+        raw = shipped_detector().from_trunk(fm.trunk, sample.image.shape[:2])
+        direct = ssd_detections(raw.boxes, raw.probabilities, None, 0.5)
+        assert shared.categories == direct.categories and np.allclose(shared.boxes, direct.boxes)
+    else:
+        assert det.features(sample.image).trunk is None
     assert det.score_calibration is not None and det.options.min_score == 0.5
     assert det.categories == Detector.load("default").categories
     everything = det.with_options(min_score=0.0)(sample.image, sample.camera)

@@ -203,6 +203,10 @@ class Detector:
         except ModelError as exc:
             raise ModelError(f"{str(parts.path)!r}: {exc}") from None
         backend = _channels_last(parts.backend)
+        if hasattr(backend, "keep_trunk_map"):  # the shipped SSD goes on from the backend's frozen trunk entries
+            from ..features.ssd import SSD_SHARED_ENTRIES_MAX
+
+            backend.keep_trunk_map(min(backend.shareable_trunk_entries(), SSD_SHARED_ENTRIES_MAX))
         return cls(backend, parts.bank, options, scale_estimator, meta={"path": str(parts.path), **parts.meta},
                    score_calibration=calibration)
 
@@ -393,8 +397,16 @@ class Detector:
             out.append(dets[0] if scores is None else dataclasses.replace(dets[0], score=float(scores[k])))
         return out
 
-    def boxes_2d(self, rgb: np.ndarray) -> Boxes2DDetections:
+    def boxes_2d(self, rgb: np.ndarray, feature_maps: Any = None) -> Boxes2DDetections:
         """The 2D detections of :attr:`DetectorOptions.box_detector` on an RGB image.
+
+        Args:
+            rgb: (H, W, 3) uint8 RGB image.
+            feature_maps: None, or the backend's feature maps of ``rgb``. When they carry a
+                :class:`~lightproto.types.TrunkMap` of the SSD's own trunk (the ``mobilenet``
+                backends, :meth:`Detector.load`), the SSD goes on from it at the backend's
+                input size (:meth:`~lightproto.features.ssd.Oidv4Detector.from_trunk`);
+                otherwise it runs on the image at 300x300, as MediaPipe does.
 
         Returns:
             :class:`~lightproto.verification.Boxes2DDetections` of the model's categories
@@ -410,8 +422,10 @@ class Detector:
             return Boxes2DDetections(np.zeros((0, 4)), (), np.zeros(0))
         from ..features.ssd import shipped_detector
 
+        trunk = getattr(feature_maps, "trunk", None)
         with _torch_threads(o.threads):
-            raw = shipped_detector()(rgb)
+            ssd = shipped_detector()
+            raw = ssd(rgb) if trunk is None else ssd.from_trunk(trunk, rgb.shape[:2])
         return ssd_detections(raw.boxes, raw.probabilities, wanted, o.box_min_score)
 
     def _read(self, image: Any, camera: Any) -> tuple[np.ndarray, Camera]:
@@ -591,7 +605,7 @@ class Detector:
             dets = [dets[i] for i in kept]
         if o.box_detector is not None and feature_maps is not None and image is not None:
             t2 = time.perf_counter()
-            found = self.boxes_2d(image)
+            found = self.boxes_2d(image, feature_maps)
             ids = [self.bank.index(c) for c in found.categories]
             seeded = self._box_detections(feature_maps, image, camera, cell_size, found.boxes, ids, found.scores,
                                           posed=dets, reuse_iou=o.cross_category_iou)

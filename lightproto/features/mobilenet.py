@@ -61,7 +61,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from ..errors import InputError, ModelError
-from ..types import FeatureMaps
+from ..types import FeatureMaps, TrunkMap
 from ..validation import check_bool, check_choice, check_range
 from .base import FeatureBackend, normalize_features, seeded
 from .conv import _Head, _upsample2, check_decoder_fields
@@ -563,6 +563,7 @@ class MobilenetBackend(FeatureBackend):
         self.stride = o.output_stride
         self.feature_dim = o.feature_dim
         self.has_foreground = True
+        self._kept_entries = 0  # keep_trunk_map: hand over the trunk's activation after this many entries
 
     @classmethod
     def from_config(cls, config: Mapping[str, Any] | None = None, **kwargs: Any) -> MobilenetBackend:
@@ -608,6 +609,43 @@ class MobilenetBackend(FeatureBackend):
         self.trunk.eval()
         return self
 
+    def shareable_trunk_entries(self) -> int:
+        """How many leading trunk entries compute exactly what MediaPipe's Open Images trunk does.
+
+        Those entries can be shared with the shipped 2D box detector, which runs the same
+        trunk (:meth:`keep_trunk_map`). They must run the ``oidv4`` weights with TF "SAME"
+        padding and MediaPipe's input scaling, be frozen, have no adapter inside, and hold
+        the shipped weights unchanged: a model trained in stages may keep frozen an entry
+        that an earlier stage fine-tuned, so the weights are compared, not assumed.
+
+        Returns:
+            0 .. 19; 0 for any other trunk.
+        """
+        o = self.options
+        if o.trunk_weights != "oidv4" or o.padding != "tf-same":
+            return 0
+        if not (torch.all(self.pixel_mean == 0.5) and torch.all(self.pixel_std == 0.5)):
+            return 0
+        shipped = _oidv4_trunk()
+        live = self.trunk.state_dict()
+        for i in range(self._no_grad_until):
+            prefix = f"features.{i}."
+            if not all(torch.equal(live[k], v) for k, v in shipped.items() if k.startswith(prefix)):
+                return i
+        return self._no_grad_until
+
+    def keep_trunk_map(self, entries: int) -> None:
+        """Return the trunk's activation after its first ``entries`` entries as ``FeatureMaps.trunk``.
+
+        Args:
+            entries: 0 (keep none, the default) up to :meth:`shareable_trunk_entries`.
+
+        Raises:
+            InputError: for more entries than can be shared.
+        """
+        check_range("entries", entries, 0, self.shareable_trunk_entries(), integer=True)
+        self._kept_entries = int(entries)
+
     def trunk_levels(self, x: torch.Tensor) -> list[torch.Tensor]:
         """Trunk maps at the decoder's levels (fine to coarse), aligned to the cell convention.
 
@@ -617,24 +655,31 @@ class MobilenetBackend(FeatureBackend):
         Returns:
             One (B, C_l, H // s, W // s) map per level stride s (4 or 8 up to 32).
         """
+        return self._trunk_pass(x)[0]
+
+    def _trunk_pass(self, x: torch.Tensor) -> tuple[list[torch.Tensor], torch.Tensor | None]:
+        """:meth:`trunk_levels` and the activation after the kept entries (None when none are kept)."""
         z = (x - self.pixel_mean) / self.pixel_std
         wanted = {idx: s for s, idx, _ in self._levels}
         out: dict[int, torch.Tensor] = {}
+        kept = None
         for i, block in enumerate(self.trunk.features):
             with torch.set_grad_enabled(torch.is_grad_enabled() and i >= self._no_grad_until):
                 z = block(z)
+            if i + 1 == self._kept_entries:
+                kept = z  # before this entry's adapter, if any (shareable entries have none)
             if str(i) in self.adapters:
                 z = self.adapters[str(i)](z)
             if i in wanted:
                 s = wanted[i]
                 offset = self._offsets[s] if self.options.align_cells else (0.0, 0.0)
                 out[i] = _align_level(z, s, offset, (self.input_size[0] // s, self.input_size[1] // s))
-        return [out[idx] for _, idx, _ in self._levels]
+        return [out[idx] for _, idx, _ in self._levels], kept
 
     def forward_preprocessed(self, x: torch.Tensor) -> FeatureMaps:
         """Feature maps of (B, 3, H, W) float RGB in [0, 1] at ``input_size``."""
         self._check_input(x)
-        feats = self.trunk_levels(x)
+        feats, kept = self._trunk_pass(x)
         p = self.laterals[-1](feats[-1])
         s = 32
         for lat, f in zip(reversed(self.laterals[:-1]), reversed(feats[:-1]), strict=True):
@@ -642,4 +687,5 @@ class MobilenetBackend(FeatureBackend):
             s //= 2
         f_m, fg_m = self.head_mean(p)
         f_i, fg_i = self.head_instance(p)
-        return FeatureMaps(normalize_features(f_m), normalize_features(f_i), fg_m, fg_i, self.stride)
+        trunk = None if kept is None else TrunkMap("oidv4", self._kept_entries, kept, tuple(self.input_size))
+        return FeatureMaps(normalize_features(f_m), normalize_features(f_i), fg_m, fg_i, self.stride, trunk)

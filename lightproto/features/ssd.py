@@ -21,6 +21,14 @@ Pre- and post-processing follow MediaPipe's ``object_detection_oid_v4_cpu.pbtxt`
 stretched to 300x300 (aspect ratio not kept) and scaled to [-1, 1]; anchors come from its
 ``SsdAnchorsCalculator`` options (:func:`ssd_anchors`); boxes are decoded with scales 10, 10,
 5, 5 and exponentiated sizes (:func:`decode_boxes`); class scores are sigmoids.
+
+Shared trunk (:meth:`Oidv4Detector.from_trunk`): the ``mobilenet`` backend runs this trunk on
+its own input (384x288 for the default model) and keeps its leading entries frozen, so the
+SSD can go on from the backend's activation after them instead of running them again; they
+are 80 % of the trunk's time at 300x300. The network is convolutional, and on another input
+size it only needs anchors on that grid with the pixel sizes they have at 300x300
+(:func:`pixel_anchors`), so that an object of a given size in the network's input meets
+anchors of the size it was trained with.
 """
 
 from __future__ import annotations
@@ -39,6 +47,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from ..errors import InputError, ModelError
+from ..types import TrunkMap
 from ..verification import OIDV4_LABELS
 from .mobilenet import MobileNetV2Trunk, _oidv4_trunk, tf_same_padding
 
@@ -46,10 +55,12 @@ __all__ = [
     "OIDV4_LABELS",
     "SSD_HEAD_FILE",
     "SSD_INPUT_SIZE",
+    "SSD_SHARED_ENTRIES_MAX",
     "Boxes2D",
     "Oidv4Detector",
     "SSDHead",
     "decode_boxes",
+    "pixel_anchors",
     "ssd_anchors",
 ]
 
@@ -71,6 +82,9 @@ _ANCHORS_PER_CELL = (3, 6, 6, 6, 6, 6)
 _NUM_CLASSES = len(OIDV4_LABELS)
 #: ``features`` index of the block whose expansion output feeds the first level (expanded_conv_13).
 _FIRST_LEVEL_BLOCK = 14
+#: Most leading trunk entries another network can compute for the SSD (:meth:`Oidv4Detector.from_trunk`):
+#: the SSD reads inside entry 14, so it must run that one itself.
+SSD_SHARED_ENTRIES_MAX = _FIRST_LEVEL_BLOCK
 
 
 def ssd_anchors(input_size: tuple[int, int] = SSD_INPUT_SIZE) -> np.ndarray:
@@ -108,6 +122,34 @@ def ssd_anchors(input_size: tuple[int, int] = SSD_INPUT_SIZE) -> np.ndarray:
         centres = np.repeat(np.stack([yy.ravel(), xx.ravel()], axis=1), len(shapes), axis=0)
         out.append(np.hstack([centres, np.tile(hw, (rows * cols, 1))]))
     return np.concatenate(out)
+
+
+@functools.lru_cache(maxsize=8)
+def pixel_anchors(input_size: tuple[int, int]) -> np.ndarray:
+    """:func:`ssd_anchors` on an ``input_size`` grid, each anchor as many pixels as at 300x300.
+
+    MediaPipe's anchors are fractions of the input; the network learned its box offsets at
+    300x300, so on an (H, W) input an anchor keeps its centre on the (H, W) grid and its
+    300x300 pixel size: heights scale by 300 / H, widths by 300 / W. At 300x300 these are
+    :func:`ssd_anchors` themselves. Cached (8 sizes); the array is read-only.
+
+    Args:
+        input_size: (H, W) of the network input in pixels.
+
+    Returns:
+        (A, 4) float64 ``(y_centre, x_centre, h, w)``, normalised by ``input_size``.
+
+    Example:
+        >>> a = pixel_anchors((288, 384))
+        >>> a.shape, (a[0, 2:] * [288, 384]).round(1).tolist()
+        ((2208, 4), [30.0, 30.0])
+    """
+    H, W = int(input_size[0]), int(input_size[1])
+    a = ssd_anchors((H, W))
+    a[:, 2] *= SSD_INPUT_SIZE[0] / H
+    a[:, 3] *= SSD_INPUT_SIZE[1] / W
+    a.setflags(write=False)
+    return a
 
 
 def decode_boxes(encodings: np.ndarray, anchors: np.ndarray) -> np.ndarray:
@@ -278,10 +320,15 @@ class Oidv4Detector:
 
     def raw(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Encodings (B, A, 4) and logits (B, A, 24) of (B, 3, 300, 300) RGB scaled to [-1, 1]."""
-        z = x
+        return self._from_entry(x, 0)
+
+    def _from_entry(self, z: torch.Tensor, start: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """:meth:`raw` from the trunk's activation after its first ``start`` entries."""
         first = None
         with torch.no_grad():
             for i, block in enumerate(self.trunk.features):
+                if i < start:
+                    continue
                 if i == _FIRST_LEVEL_BLOCK:
                     first = block.conv[0](z)  # the expansion: the first level's input
                     z = block.conv[1:](first)  # expanded_conv_13 has stride 2: no residual
@@ -315,6 +362,33 @@ class Oidv4Detector:
         enc, logits = self.raw(x)
         boxes = decode_boxes(enc[0].double().numpy(), self.anchors) * np.array([w, h, w, h], dtype=np.float64) - 0.5
         return Boxes2D(boxes, torch.sigmoid(logits[0]).numpy(), (int(h), int(w)))
+
+    def from_trunk(self, trunk: TrunkMap, image_size: tuple[int, int]) -> Boxes2D:
+        """Run the SSD on from another network's activation of this trunk (the module docstring).
+
+        Args:
+            trunk: a :class:`~lightproto.types.TrunkMap` of one image, computed with the
+                ``oidv4`` weights by at most :data:`SSD_SHARED_ENTRIES_MAX` entries, on an
+                input that is the whole image resized (as the feature backends resize it).
+            image_size: (H, W) of that image, whose pixels the boxes are given in.
+
+        Returns:
+            :class:`Boxes2D` in the image's pixels, with the anchors of :func:`pixel_anchors`.
+
+        Raises:
+            InputError: for other weights, entries out of range or a batch of more than one.
+        """
+        if trunk.weights != "oidv4":
+            raise InputError(f"trunk must come from the 'oidv4' weights, got {trunk.weights!r}")
+        if not 1 <= trunk.entries <= SSD_SHARED_ENTRIES_MAX:
+            raise InputError(f"trunk.entries must be in [1, {SSD_SHARED_ENTRIES_MAX}], got {trunk.entries}")
+        if trunk.tensor.ndim != 4 or trunk.tensor.shape[0] != 1:
+            raise InputError(f"trunk.tensor must be one image's (1, C, h, w) map, got {tuple(trunk.tensor.shape)}")
+        h, w = int(image_size[0]), int(image_size[1])
+        enc, logits = self._from_entry(trunk.tensor, trunk.entries)
+        anchors = pixel_anchors(tuple(trunk.input_size))
+        boxes = decode_boxes(enc[0].double().numpy(), anchors) * np.array([w, h, w, h], dtype=np.float64) - 0.5
+        return Boxes2D(boxes, torch.sigmoid(logits[0]).numpy(), (h, w))
 
 
 @functools.lru_cache(maxsize=1)

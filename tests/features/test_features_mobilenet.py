@@ -284,6 +284,39 @@ def test_finetune_blocks_train_only_the_last_entries():
     assert n_train == n_frozen + sum(p.numel() for p in b.trunk.features[17:].parameters())
 
 
+def test_shareable_trunk_entries_are_the_unchanged_frozen_shipped_ones():
+    """The entries shared with the SSD: frozen, before any adapter, and equal to the shipped weights."""
+    assert build_backend("mobilenet", SMALL).shareable_trunk_entries() == 19  # all frozen
+    assert build_backend("mobilenet", {**SMALL, "finetune_blocks": 8}).shareable_trunk_entries() == 11
+    assert build_backend("mobilenet", {**SMALL, "adapter_rank": 4, "adapter_blocks": 3}).shareable_trunk_entries() == 17
+    assert build_backend("mobilenet", {**SMALL, "trunk_weights": None}).shareable_trunk_entries() == 0
+    assert build_backend("mobilenet", {**SMALL, "preset": "torchvision"}).shareable_trunk_entries() == 0
+    b = build_backend("mobilenet", {**SMALL, "finetune_blocks": 8})
+    with torch.no_grad():  # a frozen entry that an earlier training stage changed is not the shipped one
+        b.trunk.features[5].conv[0][0].weight.mul_(1.01)
+    assert b.shareable_trunk_entries() == 5
+
+
+def test_kept_trunk_map_is_the_activation_after_those_entries():
+    b = build_backend("mobilenet", {**SMALL, "finetune_blocks": 8}).eval()
+    x = torch.rand(1, 3, *b.input_size, generator=torch.Generator().manual_seed(21))
+    with torch.no_grad():
+        assert b.forward_preprocessed(x).trunk is None  # nothing kept by default
+        b.keep_trunk_map(11)
+        fm = b.forward_preprocessed(x)
+        z = (x - 0.5) / 0.5  # MediaPipe's x / 127.5 - 1
+        for block in b.trunk.features[:11]:
+            z = block(z)
+    assert fm.trunk.weights == "oidv4" and fm.trunk.entries == 11 and fm.trunk.input_size == tuple(b.input_size)
+    torch.testing.assert_close(fm.trunk.tensor, z)
+    for bad in (12, -1, 1.5):
+        with pytest.raises(InputError, match="entries"):
+            b.keep_trunk_map(bad)
+    b.keep_trunk_map(0)
+    with torch.no_grad():
+        assert b.forward_preprocessed(x).trunk is None
+
+
 def test_adapters_start_as_the_identity_and_get_gradients():
     plain = build_backend("mobilenet", SMALL).eval()
     b = build_backend("mobilenet", {**SMALL, "adapter_rank": 8, "adapter_blocks": 3}).eval()

@@ -20,6 +20,7 @@ from lightproto.features.ssd import (
     SSDHead,
     _load_head_state_dict,
     decode_boxes,
+    pixel_anchors,
     shipped_detector,
     ssd_anchors,
 )
@@ -137,6 +138,48 @@ def test_detector_from_given_weights_and_input_checks():
             det(bad)
     with pytest.raises(ModelError, match="do not fit"):
         Oidv4Detector(head_state_dict={"box.0.weight": torch.zeros(1)})
+
+
+def test_pixel_anchors_keep_the_300px_sizes_on_another_grid():
+    np.testing.assert_array_equal(pixel_anchors(SSD_INPUT_SIZE), ssd_anchors())
+    a, ref = pixel_anchors((288, 384)), ssd_anchors()
+    assert a.shape == ssd_anchors((288, 384)).shape and not a.flags.writeable
+    # the first cell's anchors: centred on its own grid, the same pixel sizes as at 300x300
+    np.testing.assert_allclose(a[:3, :2] * [288, 384], [[8.0, 8.0]] * 3)
+    np.testing.assert_allclose(a[:3, 2:] * [288, 384], ref[:3, 2:] * 300)
+    last = a[-6:, 2:] * [288, 384]  # the 1x1 level spans the input: the sizes stay those of 300 px
+    np.testing.assert_allclose(last, ref[-6:, 2:] * 300)
+
+
+def test_from_trunk_equals_running_the_whole_network():
+    """Going on from a trunk activation after k entries gives the whole network's output on that input."""
+    from lightproto.features.mobilenet import MobileNetV2Trunk
+    from lightproto.types import TrunkMap
+
+    torch.manual_seed(1)
+    det = Oidv4Detector(MobileNetV2Trunk(tf_same=True).state_dict(), SSDHead().state_dict())
+    img = np.random.default_rng(3).integers(0, 256, (300, 300, 3), dtype=np.uint8)  # no resize at 300x300
+    whole = det(img)
+    x = torch.from_numpy(img).permute(2, 0, 1)[None].float() / 127.5 - 1.0
+    for k in (1, 11, 14):
+        z = x
+        with torch.no_grad():
+            for block in det.trunk.features[:k]:
+                z = block(z)
+        out = det.from_trunk(TrunkMap("oidv4", k, z, (300, 300)), (300, 300))
+        np.testing.assert_allclose(out.boxes, whole.boxes, atol=1e-3)
+        np.testing.assert_allclose(out.probabilities, whole.probabilities, atol=1e-5)
+    # on a 288x384 input the grid is that of 288x384, and boxes are in the image's pixels
+    z = torch.zeros(1, 64, 18, 24)
+    out = det.from_trunk(TrunkMap("oidv4", 11, z, (288, 384)), (480, 640))
+    assert out.boxes.shape == (len(pixel_anchors((288, 384))), 4) and out.image_size == (480, 640)
+    for bad, match in [
+        (TrunkMap("imagenet", 11, z, (288, 384)), "oidv4"),
+        (TrunkMap("oidv4", 15, z, (288, 384)), "entries"),
+        (TrunkMap("oidv4", 11, torch.zeros(2, 64, 18, 24), (288, 384)), "one image"),
+    ]:
+        with pytest.raises(InputError, match=match):
+            det.from_trunk(bad, (480, 640))
 
 
 @pytest.mark.skipif(not SSD_HEAD_FILE.is_file(), reason="the shipped SSD head is not present")
