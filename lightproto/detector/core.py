@@ -207,6 +207,8 @@ class Detector:
             from ..features.ssd import SSD_SHARED_ENTRIES_MAX
 
             backend.keep_trunk_map(min(backend.shareable_trunk_entries(), SSD_SHARED_ENTRIES_MAX))
+        if hasattr(backend, "fuse_frozen_entries"):  # after the layout change, which drops fused copies
+            backend.fuse_frozen_entries()
         return cls(backend, parts.bank, options, scale_estimator, meta={"path": str(parts.path), **parts.meta},
                    score_calibration=calibration)
 

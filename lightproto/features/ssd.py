@@ -49,7 +49,7 @@ from torch import nn
 from ..errors import InputError, ModelError
 from ..types import TrunkMap
 from ..verification import OIDV4_LABELS
-from .mobilenet import MobileNetV2Trunk, _oidv4_trunk, tf_same_padding
+from .mobilenet import MobileNetV2Trunk, _oidv4_trunk, fuse_conv_batchnorm, tf_same_padding
 
 __all__ = [
     "OIDV4_LABELS",
@@ -316,6 +316,9 @@ class Oidv4Detector:
         # 34 instead of 39 ms on 2 cores, interleaved medians; same values up to float rounding)
         self.trunk.to(memory_format=torch.channels_last)
         self.head.to(memory_format=torch.channels_last)
+        # its BatchNorms merged into the convolutions (the SSD only ever infers): 9.3 instead of
+        # 10.6 ms for the entries it runs after the mobilenet backend's (interleaved medians)
+        self.trunk = fuse_conv_batchnorm(self.trunk)
         self.anchors = ssd_anchors(SSD_INPUT_SIZE)
 
     def raw(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

@@ -317,6 +317,30 @@ def test_kept_trunk_map_is_the_activation_after_those_entries():
         assert b.forward_preprocessed(x).trunk is None
 
 
+def test_fused_frozen_entries_compute_the_same_and_never_train():
+    b = build_backend("mobilenet", {**SMALL, "finetune_blocks": 4}).eval()
+    x = torch.rand(1, 3, *b.input_size, generator=torch.Generator().manual_seed(5))
+    with torch.no_grad():
+        plain = b.forward_preprocessed(x)
+    keys = set(b.state_dict())
+    b.fuse_frozen_entries()
+    assert set(b.state_dict()) == keys  # the fused copies are no part of the model's weights
+    assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in b.__dict__["_fused"].modules())
+    with torch.no_grad():
+        torch.testing.assert_close(b.forward_preprocessed(x).mean, plain.mean, atol=1e-5, rtol=1e-4)
+    # with autograd on, the fine-tuned entries get their gradients through the real modules
+    b.train()
+    _loss(b, 6).backward()
+    assert all(p.grad is not None for p in b.trunk.features[15:].parameters())
+    assert b.__dict__["_fused"] is not None
+    # new weights or a move drop the copies, which would be stale
+    b.load_state_dict(b.state_dict())
+    assert b.__dict__["_fused"] is None
+    b.fuse_frozen_entries()
+    b.to(torch.float64)
+    assert b.__dict__["_fused"] is None
+
+
 def test_adapters_start_as_the_identity_and_get_gradients():
     plain = build_backend("mobilenet", SMALL).eval()
     b = build_backend("mobilenet", {**SMALL, "adapter_rank": 8, "adapter_blocks": 3}).eval()
