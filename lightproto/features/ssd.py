@@ -190,7 +190,7 @@ class _SameConv(nn.Conv2d):
         if self.kernel_size[0] > 1:
             x = F.pad(x, tf_same_padding(x.shape[-2:], self.kernel_size[0], self.stride[0]))
         y = super().forward(x)
-        return F.relu6(y) if self.relu6 else y
+        return F.relu6(y, inplace=True) if self.relu6 else y  # y is this conv's fresh output
 
 
 class SSDHead(nn.Module):
