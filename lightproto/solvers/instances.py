@@ -30,7 +30,9 @@ single-model robust solver:
    alone it misses flips and shape remnants, whose points are disjoint from the accepted
    ones, SOLVER_NOTES §3). After an acceptance the footprint is cleared: every point
    within ``eps`` of the component, and points near it with residual below
-   ``clear_factor`` x threshold.
+   ``clear_factor`` x threshold. After a remnant (the silhouette test) is rejected, the
+   points of its proposal disc inside that instance's projected box are withdrawn too
+   (``clear_remnants``): they seeded the remnant and would seed the next one.
 4. **Optimisation**: a simplified PEARL without the pairwise term: every point goes to
    the model with the lowest residual below the threshold, models with fewer than
    ``min_points`` points are dropped (Progressive-X's label cost), the rest are re-fitted
@@ -165,6 +167,9 @@ class ExtractOptions:
     proposal_cap: int | None = 3000  # fit each proposal on at most this many points (None = all); §4.2
     reassign_rounds: int = 2  # final re-assignment + LM rounds (simplified PEARL)
     min_spread: float = 0.05  # least sigma2/sigma1 of a model's 3D points and pixels; collinear gate (§4.3.5)
+    clear_remnants: bool = True  # after a silhouette rejection, withdraw its disc's points inside the host's box.
+    #   Session 15: proposals 280 -> 260 (remnants 43 -> 29) on the default model's recorded calls; solvers.py
+    #   9D recall / FP 0.915 / 0.33 -> 0.915 / 0.32, 10 % faster; SynthNOCS test the same within 0.3 points
     seed: int | None = 0  # seeds the subsets and each proposal's solver seed; None = nondeterministic
 
     BOUNDS: ClassVar[dict[str, Interval]] = {
@@ -190,7 +195,7 @@ class ExtractOptions:
         "min_spread": Interval(0.0, 1.0),
         "seed": Interval(0, 2**31 - 1, integer=True, optional=True),
     }
-    FLAGS: ClassVar[tuple[str, ...]] = ("local_refit", "local_proposals", "fit_coherent")
+    FLAGS: ClassVar[tuple[str, ...]] = ("local_refit", "local_proposals", "fit_coherent", "clear_remnants")
 
     def __post_init__(self) -> None:
         validate_options(self, self.BOUNDS, flags=self.FLAGS)
@@ -590,6 +595,20 @@ def _duplicate(sc: _Scene, R: F64, t: F64, comp: NDArray[np.int64]) -> str:
     return ""
 
 
+def _withdraw_remnant_seeds(sc: _Scene, disc: NDArray[np.int64], comp: NDArray[np.int64]) -> None:
+    """Withdraw the points of a remnant's proposal ``disc`` that lie inside its host's projected box.
+
+    The host is the accepted model whose box holds most of the remnant's component (the one
+    the silhouette test found). Those points are the coherent wrong matches on that instance
+    that seeded the remnant; left available, they seed the next proposal at the same place.
+    """
+    fractions = [_box_silhouette_fraction(sc.p2[comp], sc.corners3d, sc.K, m.R, m.t) for m in sc.models]
+    host = sc.models[int(np.argmax(fractions))]
+    uv, front = project_camera_points(sc.corners3d @ host.R.T + host.t, sc.K)
+    if front.all() and len(disc):
+        sc.available[disc[_inside_convex(sc.p2[disc], uv)]] = False
+
+
 def _accept(sc: _Scene, rows: NDArray[np.int64], R: F64, t: F64, res: F64, comp: NDArray[np.int64]) -> None:
     """Store the model and clear its footprint from the available points."""
     sc.models.append(_Model(R, t, comp))
@@ -654,6 +673,8 @@ def _search(sc: _Scene, max_instances: int) -> None:
         if dup:
             sc.stats.reject(dup)
             sc.available[comp] = False  # a remnant or flip of an accepted instance: do not propose it again
+            if dup == "silhouette" and o.clear_remnants and centre is not None:
+                _withdraw_remnant_seeds(sc, sub, comp)
             continue
         _accept(sc, rows, R, t, res, comp)
         fails = dict(fresh)

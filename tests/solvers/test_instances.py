@@ -94,6 +94,28 @@ def test_extract_rejects_flip_patches_and_remnants():
         assert np.mean(scene.flipped[h.inliers]) < 0.05
 
 
+def test_clear_remnants_saves_proposals_and_finds_the_same_instances():
+    """Withdrawing a remnant's seeds inside its host's box: fewer proposals, the same instances found."""
+    opts = SceneOptions(
+        num_instances=(2, 3), shape_deviation=0.0, flip_probability=1.0, flip_fraction=(0.25, 0.35),
+        outlier_ratio=(0.4, 0.4),
+    )
+    totals = {False: [0, 0], True: [0, 0]}
+    for seed in range(7):  # seeded flip-patch scenes; every one has remnants to reject
+        scene = make_scene(seed, opts)
+        found = {}
+        for clear in (False, True):
+            out = extract_instances_with_stats(scene.points2d, scene.points3d, scene.K,
+                                               options=ExtractOptions(clear_remnants=clear))
+            m = _match(out.hypotheses, scene)
+            assert m.recall == 1.0 and m.num_false_positives == 0
+            totals[clear][0] += out.stats.proposals
+            totals[clear][1] += out.stats.rejected.get("silhouette", 0)
+            found[clear] = out.stats.accepted
+        assert found[True] == found[False]
+    assert totals[True][0] < totals[False][0] and totals[True][1] < totals[False][1]
+
+
 def test_extract_with_colmap_backend(rigid_scene):
     s = rigid_scene
     hyps = extract_instances(s.points2d, s.points3d, s.K, solver=get_solver("colmap"))
