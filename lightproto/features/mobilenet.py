@@ -171,6 +171,43 @@ class _InvertedResidual(nn.Module):
         return x + y if self.use_residual else y
 
 
+class _PadFreeSameConv(nn.Module):
+    """A TF "SAME" 3x3 stride-2 convolution that never builds a padded copy of its input (inference).
+
+    TF pads such a convolution by (0, 1) along an even dimension and (1, 1) along an odd one.
+    Along an even dimension the same sums come from a 4-tap kernel whose first tap is zero,
+    with torch's symmetric padding of 1: the extra tap meets the zero row before the input.
+    The four (even, odd) combinations are built once; the outputs equal ``F.pad`` followed by
+    the 3x3 convolution (0.33 against 0.53 ms for a 96x144x192 depthwise input on 2 cores).
+    """
+
+    def __init__(self, conv: nn.Conv2d) -> None:
+        super().__init__()
+        self.groups = conv.groups
+        self.bias = None if conv.bias is None else conv.bias.detach()
+        w = conv.weight.detach()
+        layout = torch.channels_last if w.is_contiguous(memory_format=torch.channels_last) else torch.contiguous_format
+        self._weights = {}
+        for even_h in (False, True):
+            for even_w in (False, True):
+                v = F.pad(w, (int(even_w), 0, int(even_h), 0))  # a zero first tap along each even dimension
+                self._weights[(even_h, even_w)] = v.contiguous(memory_format=layout)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:  # noqa: D102
+        w = self._weights[(x.shape[-2] % 2 == 0, x.shape[-1] % 2 == 0)]
+        return F.conv2d(x, w, self.bias, stride=2, padding=1, groups=self.groups)
+
+
+def _without_padded_copies(module: nn.Module) -> nn.Module:
+    """``module`` (a fused inference copy) with each TF "SAME" 3x3 stride-2 ``_Conv2d`` a :class:`_PadFreeSameConv`."""
+    for parent in list(module.modules()):
+        for name, child in list(parent.named_children()):
+            if (isinstance(child, _Conv2d) and child.dynamic_same and child.kernel_size == (3, 3)
+                    and child.stride == (2, 2) and child.dilation == (1, 1)):
+                parent._modules[name] = _PadFreeSameConv(child)
+    return module
+
+
 def fuse_conv_batchnorm(module: nn.Module) -> nn.Module:
     """A copy of ``module`` with each convolution and the BatchNorm after it merged into one convolution.
 
@@ -178,9 +215,10 @@ def fuse_conv_batchnorm(module: nn.Module) -> nn.Module:
     takes the normalisation's eval-mode affine map into its weights and bias, and the
     BatchNorm becomes ``nn.Identity``: the same function in eval mode, one pass over the
     activations fewer. The copy is for inference (its BatchNorm statistics are frozen into
-    it); ``module`` is left as it is. 4D weights keep ``module``'s memory format, and its
+    it); ``module`` is left as it is. 4D weights keep ``module``'s memory format, its
     ReLU / ReLU6 activations run in place (no fresh output tensor: the clamp of a
-    96x144x192 activation took 1.2 ms as a new tensor, 0.1 ms in place, on 2 cores).
+    96x144x192 activation took 1.2 ms as a new tensor, 0.1 ms in place, on 2 cores), and
+    its TF "SAME" 3x3 stride-2 convolutions pad nothing (:class:`_PadFreeSameConv`).
 
     Args:
         module: any module, typically a trunk or some of its entries.
@@ -220,7 +258,7 @@ def fuse_conv_batchnorm(module: nn.Module) -> nn.Module:
         if isinstance(m, (nn.ReLU, nn.ReLU6)):
             m.inplace = True
     fused.requires_grad_(False)
-    return fused
+    return _without_padded_copies(fused)
 
 
 class MobileNetV2Trunk(nn.Module):

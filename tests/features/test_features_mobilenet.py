@@ -317,6 +317,23 @@ def test_kept_trunk_map_is_the_activation_after_those_entries():
         assert b.forward_preprocessed(x).trunk is None
 
 
+@pytest.mark.parametrize("groups", [1, 4])
+def test_pad_free_same_conv_equals_tf_same_padding(groups):
+    """Brute-force reference: F.pad by TF's SAME amounts, then the 3x3 stride-2 convolution, on every parity."""
+    from lightproto.features.mobilenet import _Conv2d, _PadFreeSameConv
+
+    torch.manual_seed(2)
+    conv = _Conv2d(4, 8 if groups == 1 else 4, 3, 2, groups, tf_same=True).eval()
+    conv.bias = torch.nn.Parameter(torch.randn(conv.out_channels))
+    fast = _PadFreeSameConv(conv)
+    for h, w in [(8, 12), (9, 12), (8, 13), (9, 13), (1, 2)]:
+        x = torch.randn(2, 4, h, w)
+        with torch.no_grad():
+            ref = conv(x)  # F.pad(tf_same_padding) + conv
+            torch.testing.assert_close(fast(x), ref, atol=1e-5, rtol=1e-5)
+            torch.testing.assert_close(fast(x.contiguous(memory_format=torch.channels_last)), ref, atol=1e-5, rtol=1e-5)
+
+
 def test_fused_frozen_entries_compute_the_same_and_never_train():
     b = build_backend("mobilenet", {**SMALL, "finetune_blocks": 4}).eval()
     x = torch.rand(1, 3, *b.input_size, generator=torch.Generator().manual_seed(5))
