@@ -10,9 +10,10 @@ import pytest
 
 from lightproto.cli import main
 from lightproto.data.nocs import REAL275_CAMERA as CAM
-from lightproto.imageio import write_image
+from lightproto.imageio import read_image, write_image
 from lightproto.prototypes import PrototypeBank
 from lightproto.testing.datasets import write_cuboid_dataset, write_cuboid_sample
+from lightproto.types import Camera
 
 
 def test_detect_writes_json_and_overlays_and_reports_bad_files(model_path, tmp_path, capsys):
@@ -35,8 +36,6 @@ def test_detect_writes_json_and_overlays_and_reports_bad_files(model_path, tmp_p
 def test_detect_overlay_size_quiet_and_reduced_decode(model_path, tmp_path, capsys):
     # a 2400 x 1800 JPEG: overlays are 1920 px long by default (JPEG, like the input), full on request;
     # the record keeps the photo's size and camera although the photo is decoded at 1/2 or less
-    from lightproto.imageio import read_image
-
     img = tmp_path / "big.jpg"
     write_image(img, np.full((1800, 2400, 3), 120, np.uint8))
     out = tmp_path / "out"
@@ -53,6 +52,27 @@ def test_detect_overlay_size_quiet_and_reduced_decode(model_path, tmp_path, caps
     assert read_image(full / "big_overlay.jpg").shape == (1800, 2400, 3)
     with pytest.raises(SystemExit):
         main(["detect", str(img), "--model", str(model_path), "--overlay-size", "0"])
+
+
+def test_detect_gives_what_the_api_gives_with_the_box_detector(tmp_path, capsys):
+    """`lightproto detect` runs the whole detector, its SSD stage included, as `Detector.__call__` does.
+
+    ``box_min_score`` 0.05 makes the SSD report boxes on the demo render, so that seeded
+    detections (scored by the SSD) are among the answers; a command line that skipped the
+    stage would miss them.
+    """
+    from lightproto.detector import Detector
+
+    image = Path(__file__).resolve().parents[1] / "examples/data/synthnocs/demo/00000/0003_color.png"
+    det = Detector.load("default", box_min_score=0.05)
+    rgb = read_image(image)
+    assert len(det.boxes_2d(rgb, det.features(rgb))) > 0  # the SSD has boxes to seed detections with
+    want = [(d.category, round(d.score, 6)) for d in det(image, Camera.from_fov(640, 480, 60.0))]
+    out = tmp_path / "all.json"
+    assert main(["detect", str(image), "--fov", "60", "--set", "box_min_score=0.05", "--json", str(out),
+                 "--quiet"]) == 0
+    got = [(d["category"], round(d["score"], 6)) for d in json.loads(out.read_text())[0]["detections"]]
+    assert got == want
 
 
 def test_detect_camera_argument_and_errors(model_path, tmp_path, capsys):

@@ -242,8 +242,9 @@ def run(args: argparse.Namespace) -> int:
         path = outcome.item
         try:
             prep = outcome.get()
-            matches, _, cell = prep.matched
-            dets = detector.solve(matches, prep.reduced_camera, cell, prep.rgb)
+            matches, feature_maps, cell = prep.matched
+            # the feature maps too: a model's box_detector (the default's SSD) runs on them
+            dets = detector.solve(matches, prep.reduced_camera, cell, prep.rgb, feature_maps=feature_maps)
             record = {
                 "image": str(path),
                 "width": prep.camera.width,
