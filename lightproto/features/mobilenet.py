@@ -171,6 +171,11 @@ class _InvertedResidual(nn.Module):
         return x + y if self.use_residual else y
 
 
+def _layout(t: torch.Tensor) -> torch.memory_format:
+    """The memory format of a 4D tensor: channels-last, or the contiguous default."""
+    return torch.channels_last if t.is_contiguous(memory_format=torch.channels_last) else torch.contiguous_format
+
+
 class _PadFreeSameConv(nn.Module):
     """A TF "SAME" 3x3 stride-2 convolution that never builds a padded copy of its input (inference).
 
@@ -186,12 +191,11 @@ class _PadFreeSameConv(nn.Module):
         self.groups = conv.groups
         self.bias = None if conv.bias is None else conv.bias.detach()
         w = conv.weight.detach()
-        layout = torch.channels_last if w.is_contiguous(memory_format=torch.channels_last) else torch.contiguous_format
-        self._weights = {}
-        for even_h in (False, True):
-            for even_w in (False, True):
-                v = F.pad(w, (int(even_w), 0, int(even_h), 0))  # a zero first tap along each even dimension
-                self._weights[(even_h, even_w)] = v.contiguous(memory_format=layout)
+        self._weights = {
+            (even_h, even_w): F.pad(w, (int(even_w), 0, int(even_h), 0)).contiguous(memory_format=_layout(w))
+            for even_h in (False, True)
+            for even_w in (False, True)
+        }  # a zero first tap along each even dimension
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:  # noqa: D102
         w = self._weights[(x.shape[-2] % 2 == 0, x.shape[-1] % 2 == 0)]
@@ -250,8 +254,7 @@ def fuse_conv_batchnorm(module: nn.Module) -> nn.Module:
                 bias = norm.bias - norm.running_mean * scale
                 if conv.bias is not None:
                     bias = bias + conv.bias * scale
-            layout = torch.channels_last if conv.weight.is_contiguous(memory_format=torch.channels_last) else None
-            conv.weight = nn.Parameter(weight.contiguous(memory_format=layout or torch.contiguous_format))
+            conv.weight = nn.Parameter(weight.contiguous(memory_format=_layout(conv.weight)))
             conv.bias = nn.Parameter(bias.contiguous())
             seq._modules[b] = nn.Identity()
     for m in fused.modules():

@@ -452,12 +452,17 @@ def _inside_convex(points: F64, corners: F64) -> NDArray[np.bool_]:
     return np.all(cross >= 0, axis=1) | np.all(cross <= 0, axis=1)
 
 
-def _box_silhouette_fraction(p2: F64, corners3d: F64, K: F64, R: F64, t: F64) -> float:
-    """Share of pixels inside the projected box of a model (0 if the box reaches behind the camera)."""
+def _inside_box(p2: F64, corners3d: F64, K: F64, R: F64, t: F64) -> NDArray[np.bool_]:
+    """Which pixels lie inside the projected box of a model (none if the box reaches behind the camera)."""
     uv, front = project_camera_points(corners3d @ R.T + t, K)
     if not front.all():
-        return 0.0
-    return float(_inside_convex(p2, uv).mean())
+        return np.zeros(len(p2), bool)
+    return _inside_convex(p2, uv)
+
+
+def _box_silhouette_fraction(p2: F64, corners3d: F64, K: F64, R: F64, t: F64) -> float:
+    """Share of pixels inside the projected box of a model (0 if the box reaches behind the camera)."""
+    return float(_inside_box(p2, corners3d, K, R, t).mean())
 
 
 def _diagonal(p3: F64) -> float:
@@ -577,36 +582,32 @@ def _failure(sc: _Scene, comp: NDArray[np.int64]) -> str:
     return ""
 
 
-def _duplicate(sc: _Scene, R: F64, t: F64, comp: NDArray[np.int64]) -> str:
-    """Why a candidate duplicates an accepted model ("" if it does not)."""
+def _duplicate(sc: _Scene, R: F64, t: F64, comp: NDArray[np.int64]) -> tuple[str, _Model | None]:
+    """Why a candidate duplicates an accepted model ("" if it does not), and that model for "silhouette"."""
     if not sc.models:
-        return ""
+        return "", None
     o = sc.o
     if sc.grid.claimed_fraction(comp) > o.dup_fraction:
-        return "footprint"
+        return "footprint", None
     sil = [_box_silhouette_fraction(sc.p2[comp], sc.corners3d, sc.K, m.R, m.t) for m in sc.models]
-    host = int(np.argmax(sil))
-    if sil[host] > o.dup_silhouette and t[2] > sc.models[host].t[2] - o.front_margin * sc.diagonal:
-        return "silhouette"
+    host = sc.models[int(np.argmax(sil))]
+    if max(sil) > o.dup_silhouette and t[2] > host.t[2] - o.front_margin * sc.diagonal:
+        return "silhouette", host
     if min(float(np.linalg.norm(t - m.t)) for m in sc.models) < o.dup_distance * sc.diagonal:
-        return "centre"
+        return "centre", None
     if tanimoto(truncated_preferences(_errors(sc.p2, sc.p3, sc.K, R, t), sc.thr), sc.compound) > o.max_tanimoto:
-        return "tanimoto"
-    return ""
+        return "tanimoto", None
+    return "", None
 
 
-def _withdraw_remnant_seeds(sc: _Scene, disc: NDArray[np.int64], comp: NDArray[np.int64]) -> None:
-    """Withdraw the points of a remnant's proposal ``disc`` that lie inside its host's projected box.
+def _withdraw_remnant_seeds(sc: _Scene, disc: NDArray[np.int64], host: _Model) -> None:
+    """Withdraw the points of a remnant's proposal ``disc`` that lie inside its ``host``'s projected box.
 
     The host is the accepted model whose box holds most of the remnant's component (the one
     the silhouette test found). Those points are the coherent wrong matches on that instance
     that seeded the remnant; left available, they seed the next proposal at the same place.
     """
-    fractions = [_box_silhouette_fraction(sc.p2[comp], sc.corners3d, sc.K, m.R, m.t) for m in sc.models]
-    host = sc.models[int(np.argmax(fractions))]
-    uv, front = project_camera_points(sc.corners3d @ host.R.T + host.t, sc.K)
-    if front.all() and len(disc):
-        sc.available[disc[_inside_convex(sc.p2[disc], uv)]] = False
+    sc.available[disc[_inside_box(sc.p2[disc], sc.corners3d, sc.K, host.R, host.t)]] = False
 
 
 def _accept(sc: _Scene, rows: NDArray[np.int64], R: F64, t: F64, res: F64, comp: NDArray[np.int64]) -> None:
@@ -644,16 +645,16 @@ def _search(sc: _Scene, max_instances: int) -> None:
             continue
         sc.stats.proposals += 1
         pose = sc.fit(sub)
-        reason, dup = "no_model", ""
+        reason, dup, host = "no_model", "", None
         if pose is not None:
             R, t = pose
             res, comp = sc.support(rows, R, t)
             reason = _failure(sc, comp)
-            dup = "" if reason else _duplicate(sc, R, t, comp)
+            dup, host = ("", None) if reason else _duplicate(sc, R, t, comp)
             if not reason and not dup and o.local_refit:
                 R, t, res, comp = _regrow(sc, rows, R, t, res, comp)
                 reason = _failure(sc, comp)
-                dup = "" if reason else _duplicate(sc, R, t, comp)
+                dup, host = ("", None) if reason else _duplicate(sc, R, t, comp)
         if reason:
             sc.stats.reject(reason)
             fails[mode] += 1
@@ -673,8 +674,8 @@ def _search(sc: _Scene, max_instances: int) -> None:
         if dup:
             sc.stats.reject(dup)
             sc.available[comp] = False  # a remnant or flip of an accepted instance: do not propose it again
-            if dup == "silhouette" and o.clear_remnants and centre is not None:
-                _withdraw_remnant_seeds(sc, sub, comp)
+            if host is not None and o.clear_remnants and centre is not None:  # a remnant of a local proposal
+                _withdraw_remnant_seeds(sc, sub, host)
             continue
         _accept(sc, rows, R, t, res, comp)
         fails = dict(fresh)
